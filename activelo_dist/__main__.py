@@ -1,0 +1,3 @@
+from activelo_dist.cli import main
+
+main()

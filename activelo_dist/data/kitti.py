@@ -1,0 +1,300 @@
+"""KITTI odometry layout: reader and writer.
+
+Layout (real KITTI drops in)::
+
+    <root>/sequences/<id>/velodyne/NNNNNN.bin   float32 points, ``point_columns`` per point
+    <root>/sequences/<id>/calib.txt             P0..P3 and ``Tr`` (velodyne -> camera-0)
+    <root>/sequences/<id>/times.txt             one timestamp (s) per frame
+    <root>/poses/<id>.txt                       3x4 row-major camera-0 poses, one line per frame
+
+Poses in memory are ``T_world_lidar [N, 4, 4] float64`` with ``T_lidar = inv(Tr) @ T_cam @ Tr``.
+Scans are matched to poses by frame number (file name); a pose file may cover more frames than
+there are scans. Scans are read lazily, one at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from collections.abc import Iterable, Iterator
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from activelo_dist.errors import DataError
+
+logger = logging.getLogger(__name__)
+
+_SCAN_RE = re.compile(r"^(\d+)\.bin$")
+
+
+# ---------------------------------------------------------------------------------------------
+# text files
+# ---------------------------------------------------------------------------------------------
+def _read_lines(path: Path) -> list[str]:
+    try:
+        text = path.read_bytes().decode("utf-8", errors="strict")
+    except FileNotFoundError:
+        raise DataError(f"{path}: file not found") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: not a text file ({exc})") from None
+    # splitlines() accepts \n, \r\n and \r.
+    return text.splitlines()
+
+
+def load_poses_file(path: str | Path) -> np.ndarray:
+    """Read a KITTI pose file (12 numbers per line, 3x4 row-major). ``-> [N, 4, 4]``."""
+    path = Path(path)
+    rows = []
+    for lineno, line in enumerate(_read_lines(path), start=1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) != 12:
+            raise DataError(f"{path}, line {lineno}: expected 12 numbers (3x4 pose), found {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise DataError(f"{path}, line {lineno}: not a number in {line.strip()[:80]!r}") from None
+        if not np.all(np.isfinite(vals)):
+            raise DataError(f"{path}, line {lineno}: pose contains NaN or inf")
+        rows.append(vals)
+    if not rows:
+        raise DataError(f"{path}: no poses in file")
+    T = np.zeros((len(rows), 4, 4))
+    T[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def load_calib_tr(path: str | Path) -> np.ndarray:
+    """Read ``Tr`` (velodyne -> camera-0) from a KITTI calib.txt. ``-> [4, 4]``."""
+    path = Path(path)
+    for lineno, line in enumerate(_read_lines(path), start=1):
+        key, _, rest = line.partition(":")
+        if key.strip() in ("Tr", "Tr_velo_to_cam"):
+            parts = rest.split()
+            if len(parts) != 12:
+                raise DataError(f"{path}, line {lineno}: 'Tr' needs 12 numbers, found {len(parts)}")
+            try:
+                vals = np.asarray([float(p) for p in parts])
+            except ValueError:
+                raise DataError(f"{path}, line {lineno}: 'Tr' has a value that is not a number") from None
+            Tr = np.eye(4)
+            Tr[:3, :] = vals.reshape(3, 4)
+            return Tr
+    raise DataError(f"{path}: no 'Tr' entry (velodyne -> camera transform); expected a line 'Tr: <12 numbers>'")
+
+
+def load_times(path: str | Path) -> np.ndarray:
+    path = Path(path)
+    vals = []
+    for lineno, line in enumerate(_read_lines(path), start=1):
+        if not line.strip():
+            continue
+        try:
+            vals.append(float(line.split()[0]))
+        except ValueError:
+            raise DataError(f"{path}, line {lineno}: timestamp is not a number: {line.strip()[:40]!r}") from None
+    return np.asarray(vals, dtype=np.float64)
+
+
+def cam_to_lidar(T_cam: np.ndarray, Tr: np.ndarray) -> np.ndarray:
+    """Camera-0-frame poses to LiDAR-frame poses: ``inv(Tr) @ T_cam @ Tr``.
+
+    KITTI's Tr is not exactly orthonormal (rounded), so the true matrix inverse is used (not the
+    rigid-transform inverse) to keep ``lidar_to_cam(cam_to_lidar(T))`` an exact round trip.
+    """
+    return np.linalg.inv(Tr) @ T_cam @ Tr
+
+
+def lidar_to_cam(T_lidar: np.ndarray, Tr: np.ndarray) -> np.ndarray:
+    """Inverse of ``cam_to_lidar``: ``Tr @ T_lidar @ inv(Tr)``."""
+    return Tr @ T_lidar @ np.linalg.inv(Tr)
+
+
+# ---------------------------------------------------------------------------------------------
+# scans
+# ---------------------------------------------------------------------------------------------
+def read_scan(path: str | Path, point_columns: int = 4) -> np.ndarray:
+    """Read one velodyne .bin. ``-> [M, point_columns] float32`` with only finite points.
+
+    Raises DataError for a size that is not a multiple of the point size or a scan with no
+    finite point; NaN/inf points in an otherwise valid scan are dropped with a warning.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise DataError(f"{path}: scan file not found") from None
+    point_bytes = 4 * point_columns
+    if size % point_bytes:
+        raise DataError(
+            f"{path}: size {size} bytes is not a multiple of the point size "
+            f"({point_columns} float32 = {point_bytes} bytes); truncated or wrong data.point_columns"
+        )
+    pts = np.fromfile(path, dtype=np.float32).reshape(-1, point_columns)
+    finite = np.isfinite(pts[:, :3]).all(axis=1)
+    n_bad = int(len(pts) - finite.sum())
+    if finite.sum() == 0:
+        raise DataError(f"{path}: scan has no finite points ({len(pts)} points read)")
+    if n_bad:
+        logger.warning("%s: dropped %d of %d points with NaN/inf coordinates", path, n_bad, len(pts))
+        pts = pts[finite]
+    return pts
+
+
+def write_scan(root: str | Path, sequence_id: str, frame: int, points: np.ndarray) -> Path:
+    """Write ``sequences/<id>/velodyne/NNNNNN.bin`` (float32, columns as given)."""
+    path = Path(root) / "sequences" / sequence_id / "velodyne" / f"{int(frame):06d}.bin"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".bin.tmp")
+    np.ascontiguousarray(points, dtype=np.float32).tofile(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def format_poses(T: np.ndarray) -> str:
+    rows = np.asarray(T)[:, :3, :].reshape(len(T), 12)
+    return "".join(" ".join(f"{v:.9e}" for v in r) + "\n" for r in rows)
+
+
+def write_poses_file(path: str | Path, T_cam: np.ndarray) -> Path:
+    path = Path(path)
+    _atomic_write_text(path, format_poses(T_cam))
+    return path
+
+
+def write_kitti_poses(path: str | Path, T_world_lidar: np.ndarray, Tr: np.ndarray | None = None) -> Path:
+    """Write LiDAR-frame poses as a KITTI pose file in the camera-0 convention of the ground truth."""
+    Tr = np.eye(4) if Tr is None else Tr
+    return write_poses_file(path, lidar_to_cam(np.asarray(T_world_lidar), Tr))
+
+
+def write_sequence_meta(
+    root: str | Path,
+    sequence_id: str,
+    T_world_lidar: np.ndarray,
+    times: np.ndarray | None = None,
+    Tr: np.ndarray | None = None,
+    rate_hz: float = 10.0,
+) -> None:
+    """Write ``poses/<id>.txt`` (camera frame via Tr), ``calib.txt`` and ``times.txt``."""
+    root = Path(root)
+    Tr = np.eye(4) if Tr is None else np.asarray(Tr, dtype=np.float64)
+    n = len(T_world_lidar)
+    if times is None:
+        times = np.arange(n) / rate_hz
+    if len(times) != n:
+        raise DataError(f"sequence {sequence_id}: {len(times)} timestamps for {n} poses")
+    seq_dir = root / "sequences" / sequence_id
+    P = "P{i}: " + " ".join(["1 0 0 0 0 1 0 0 0 0 1 0"]) + "\n"
+    calib = "".join(P.format(i=i) for i in range(4))
+    calib += "Tr: " + " ".join(f"{v:.12e}" for v in Tr[:3, :].ravel()) + "\n"
+    _atomic_write_text(seq_dir / "calib.txt", calib)
+    _atomic_write_text(seq_dir / "times.txt", "".join(f"{t:.6e}\n" for t in times))
+    write_kitti_poses(root / "poses" / f"{sequence_id}.txt", T_world_lidar, Tr)
+
+
+# ---------------------------------------------------------------------------------------------
+# a sequence on disk
+# ---------------------------------------------------------------------------------------------
+class KittiSequence:
+    """Lazy view of one sequence in a KITTI-layout root."""
+
+    def __init__(self, root: str | Path, sequence_id: str, point_columns: int = 4):
+        self.root = Path(root)
+        self.sequence_id = str(sequence_id)
+        self.point_columns = int(point_columns)
+        self.seq_dir = self.root / "sequences" / self.sequence_id
+        self.velodyne_dir = self.seq_dir / "velodyne"
+        self.poses_path = self.root / "poses" / f"{self.sequence_id}.txt"
+        self.calib_path = self.seq_dir / "calib.txt"
+        self.times_path = self.seq_dir / "times.txt"
+        if not self.seq_dir.is_dir():
+            raise DataError(f"{self.seq_dir}: sequence folder not found")
+
+    def __repr__(self) -> str:
+        return f"KittiSequence({str(self.root)!r}, {self.sequence_id!r})"
+
+    @cached_property
+    def Tr(self) -> np.ndarray:  # [4, 4] velodyne -> camera-0
+        if not self.calib_path.is_file():
+            raise DataError(f"{self.calib_path}: calib file missing (need 'Tr' to express poses in the LiDAR frame)")
+        return load_calib_tr(self.calib_path)
+
+    @cached_property
+    def poses_cam(self) -> np.ndarray:  # [N, 4, 4]
+        if not self.poses_path.is_file():
+            raise DataError(f"{self.poses_path}: pose file missing for sequence {self.sequence_id}")
+        return load_poses_file(self.poses_path)
+
+    @cached_property
+    def poses(self) -> np.ndarray:  # [N, 4, 4] T_world_lidar
+        return cam_to_lidar(self.poses_cam, self.Tr)
+
+    @cached_property
+    def times(self) -> np.ndarray:  # [N]
+        if not self.times_path.is_file():
+            logger.warning("%s: no times.txt; assuming 10 Hz", self.seq_dir)
+            return np.arange(self.n_poses) / 10.0
+        return load_times(self.times_path)
+
+    @property
+    def n_poses(self) -> int:
+        return len(self.poses_cam)
+
+    @cached_property
+    def scan_frames(self) -> np.ndarray:  # [M] sorted frame numbers with a .bin
+        if not self.velodyne_dir.is_dir():
+            return np.zeros(0, dtype=np.int64)
+        frames = []
+        for name in os.listdir(self.velodyne_dir):
+            m = _SCAN_RE.match(name)
+            if m:
+                frames.append(int(m.group(1)))
+        frames = np.asarray(sorted(frames), dtype=np.int64)
+        return frames
+
+    @property
+    def n_scans(self) -> int:
+        return len(self.scan_frames)
+
+    def check_scans_have_poses(self) -> None:
+        if self.n_scans and self.scan_frames[-1] >= self.n_poses:
+            bad = self.scan_frames[self.scan_frames >= self.n_poses]
+            raise DataError(
+                f"{self.scan_path(int(bad[0]))}: frame {int(bad[0])} has no pose "
+                f"({self.poses_path} has {self.n_poses} poses, frames 0..{self.n_poses - 1})"
+            )
+
+    def scan_path(self, frame: int) -> Path:
+        return self.velodyne_dir / f"{int(frame):06d}.bin"
+
+    def load_scan(self, frame: int) -> np.ndarray:
+        """``[M, point_columns] float32`` finite points of one frame."""
+        if frame >= self.n_poses:
+            raise DataError(f"{self.scan_path(frame)}: frame {frame} has no pose ({self.poses_path} has {self.n_poses} poses)")
+        return read_scan(self.scan_path(frame), self.point_columns)
+
+    def iter_scans(self, frames: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        for f in self.scan_frames if frames is None else frames:
+            yield int(f), self.load_scan(int(f))
+
+    def consecutive_scan_pairs(self, stride: int = 1) -> list[tuple[int, int]]:
+        """Pairs ``(i, i+stride)`` whose two scans are both present."""
+        present = set(int(f) for f in self.scan_frames)
+        return [(int(f), int(f) + stride) for f in self.scan_frames if int(f) + stride in present]
+
+    def trajectory_length_m(self) -> float:
+        p = self.poses[:, :3, 3]
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0

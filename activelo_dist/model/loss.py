@@ -1,0 +1,134 @@
+"""Unsupervised point-to-plane loss (and an optional supervised pose loss for debugging).
+
+For a predicted ``T_tgt_src`` the source point ``p`` moves to ``T p``; its nearest target point
+``q`` (hard nearest neighbour, no gradient through the search) with target normal ``n`` gives the
+residual
+
+    r = | (T p - q) . n |                                   (paper Eq. 11, per point)
+
+The training loss is a robust (Huber, trimmed beyond ``max_corr_dist_m``) mean of these residuals
+at every pyramid level, each level's cumulative pose applied to that level's source points,
+weighted coarse-to-fine (finest 1, each coarser level ``level_decay`` times the next finer).
+The per-point weights of the net enter only through the solver, never the loss, so they cannot
+collapse to zero to cheat it and need no regulariser.
+
+``point_to_plane_residuals`` is the exact per-point quantity the AIS scorer (SRL) reuses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+from activelo_dist.model.solver import transform
+
+# Largest distance-matrix block (rows x target points) built at once; bounds memory at 8192 points.
+_NN_BLOCK = 1 << 22
+
+
+@dataclass
+class LossParams:
+    huber_delta_m: float = 0.1
+    max_corr_dist_m: float = 2.0
+    level_decay: float = 0.5
+    supervised_weight: float = 0.0
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LossParams:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+def loss_params(train_cfg) -> LossParams:
+    """Factory: TrainConfig section -> plain ``LossParams``."""
+    return LossParams.from_dict(train_cfg.model_dump())
+
+
+@torch.no_grad()
+def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest ``ref`` point of each query point. ``[B,n,3],[B,m,3] -> (idx [B,n], dist [B,n])``."""
+    B, n, _ = query.shape
+    m = ref.shape[1]
+    rows = max(1, _NN_BLOCK // max(1, m * B))
+    idx, dist = [], []
+    for s in range(0, n, rows):
+        d = torch.cdist(query[:, s : s + rows], ref)  # [B, rows, m]
+        v, i = d.min(-1)
+        idx.append(i)
+        dist.append(v)
+    return torch.cat(idx, 1), torch.cat(dist, 1)
+
+
+def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``x [B, m, C]``, ``idx [B, n]`` -> ``[B, n, C]``."""
+    return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
+
+
+def point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(|residual| [B,N], nearest-neighbour distance [B,N])`` of ``T @ src`` against the target."""
+    p = transform(T, src_xyz.float())  # [B, N, 3]
+    idx, dist = nearest_neighbours(p.detach(), tgt_xyz.float())
+    q = _gather(tgt_xyz.float(), idx)
+    n = _gather(tgt_normals.float(), idx)
+    r = ((p - q) * n).sum(-1).abs()  # Eq. 11 per point
+    return r, dist
+
+
+def point_to_plane_residuals(
+    src_xyz: torch.Tensor, tgt_xyz: torch.Tensor, tgt_normals: torch.Tensor, T: torch.Tensor
+) -> torch.Tensor:
+    """Absolute point-to-plane residuals ``[B, N]`` of the source moved by ``T [B,4,4]`` (T_tgt_src)."""
+    if src_xyz.dim() == 2:
+        src_xyz, tgt_xyz, tgt_normals = src_xyz[None], tgt_xyz[None], tgt_normals[None]
+    if T.dim() == 2:
+        T = T[None]
+    return point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T)[0]
+
+
+def huber(r: torch.Tensor, delta: float) -> torch.Tensor:
+    a = r.abs()
+    return torch.where(a <= delta, 0.5 * a * a / delta, a - 0.5 * delta)
+
+
+def pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(translation error m [B], rotation error rad [B])`` of ``T`` against ``T_gt``."""
+    T = T.double()
+    T_gt = T_gt.double()
+    dt = (T[:, :3, 3] - T_gt[:, :3, 3]).norm(dim=-1)
+    R = T_gt[:, :3, :3].transpose(1, 2) @ T[:, :3, :3]
+    c = ((torch.diagonal(R, dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
+    return dt, torch.arccos(c)
+
+
+def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: torch.Tensor | None = None):
+    """Total loss (scalar tensor) and detached statistics (floats) for logging."""
+    tgt_normals = out["tgt_normals"]
+    L = len(out["levels"])
+    total = torch.zeros((), dtype=torch.float32, device=tgt_xyz.device)
+    cap = huber(torch.tensor(params.max_corr_dist_m), params.huber_delta_m)
+    stats: dict[str, float] = {}
+    for l, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"])):
+        r, dist = point_to_plane_terms(src_l, tgt_xyz, tgt_normals, T_l)
+        # Trimmed Huber: points without a target within max_corr_dist cost a constant.
+        h = torch.where(dist <= params.max_corr_dist_m, huber(r, params.huber_delta_m), cap.to(r))
+        lvl = h.mean()
+        lam = params.level_decay ** (L - 1 - l)
+        total = total + lam * lvl
+        stats[f"loss_l{l}"] = float(lvl.detach())
+    stats["p2p"] = stats[f"loss_l{L - 1}"]
+    if T_gt is not None:
+        T_gt = T_gt.to(out["T"].device)
+        if params.supervised_weight > 0:
+            T = out["T"]
+            sup = (T[:, :3, 3] - T_gt[:, :3, 3].to(T)).norm(dim=-1).mean() + (
+                T[:, :3, :3] - T_gt[:, :3, :3].to(T)
+            ).flatten(1).norm(dim=-1).mean()
+            total = total + params.supervised_weight * sup.float()
+            stats["supervised"] = float(sup.detach())
+        dt, dr = pose_error(out["T"].detach(), T_gt)
+        stats["t_err_m"] = float(dt.mean())
+        stats["r_err_deg"] = float(torch.rad2deg(dr).mean())
+    stats["weight_mean"] = float(out["weights"][-1].detach().mean())
+    stats["loss"] = float(total.detach())
+    return total, stats

@@ -1,0 +1,42 @@
+"""Starting or joining Ray, the same way everywhere."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import ray
+
+from activelo_dist.config import RayConfig
+
+logger = logging.getLogger(__name__)
+
+
+def init_ray(ray_cfg: RayConfig | None = None, **overrides) -> None:
+    """Join the cluster named by ``ray.address`` (or ``RAY_ADDRESS``) or start a local one.
+
+    Idempotent: a second call with Ray already up does nothing. A local cluster binds to
+    ``ray.node_ip_address`` (127.0.0.1 by default) with the dashboard off.
+    """
+    if ray.is_initialized():
+        return
+    cfg = ray_cfg or RayConfig()
+    address = cfg.address or os.environ.get("RAY_ADDRESS", "")
+    # Quieter workers; progress bars stay on.
+    kwargs: dict = {"log_to_driver": True, "configure_logging": True, "logging_level": logging.WARNING}
+    if address:
+        kwargs["address"] = address
+    else:
+        kwargs.update(
+            num_cpus=cfg.num_cpus,
+            include_dashboard=cfg.include_dashboard,
+            _node_ip_address=cfg.node_ip_address,
+        )
+    kwargs.update(overrides)
+    logger.info("ray.init(%s)", {k: v for k, v in kwargs.items() if k != "runtime_env"})
+    ray.init(**kwargs)
+    try:
+        ctx = ray.data.DataContext.get_current()
+        ctx.enable_progress_bars = True
+    except Exception:  # pragma: no cover - older/newer API
+        pass

@@ -1,0 +1,68 @@
+import pytest
+import yaml
+
+from activelo_dist.config import Config, load_config, write_config
+from activelo_dist.errors import ConfigError
+
+
+def test_defaults_and_yaml_sets_only_what_differs(tmp_path):
+    p = tmp_path / "a.yaml"
+    p.write_text("train:\n  lr: 0.01\nais:\n  h: 3\n")
+    cfg = load_config([p])
+    assert cfg.train.lr == 0.01 and cfg.ais.h == 3
+    assert cfg.train.batch_size == Config().train.batch_size
+
+
+def test_unknown_key_rejected_with_path(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("train:\n  lr: 0.01\n  learning_rate: 3\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: unknown key 'train\.learning_rate'"):
+        load_config([p])
+    p.write_text("nosuchsection:\n  a: 1\n")
+    with pytest.raises(ConfigError, match="unknown key 'nosuchsection'"):
+        load_config([p])
+
+
+def test_wrong_type_names_key(tmp_path):
+    with pytest.raises(ConfigError, match=r"'ais\.h'"):
+        load_config(None, ["ais.h=many"])
+    with pytest.raises(ConfigError, match=r"'train\.lr'"):
+        load_config(None, ["train.lr=-1"])
+
+
+def test_overrides_win_and_parse_yaml_values(tmp_path):
+    p = tmp_path / "a.yaml"
+    p.write_text("strategy:\n  names: [activelo]\n")
+    cfg = load_config([p], ["strategy.names=[random, full]", "train.use_gpu=true", "ais.aug_scale=0.25"])
+    assert cfg.strategy.names == ["random", "full"]
+    assert cfg.train.use_gpu is True and cfg.ais.aug_scale == 0.25
+    with pytest.raises(ConfigError, match="section.key=value"):
+        load_config(None, ["train.lr"])
+    with pytest.raises(ConfigError, match="unknown key 'train.nope'"):
+        load_config(None, ["train.nope=1"])
+
+
+def test_resolved_config_round_trips(tmp_path):
+    cfg = load_config(None, ["itss.u=4"])
+    out = write_config(cfg, tmp_path / "resolved.yaml")
+    data = yaml.safe_load(out.read_text())
+    assert data["itss"]["u"] == 4 and "storage" in data and "ray" in data
+    assert load_config([out]) == cfg
+
+
+def test_every_shipped_config_loads():
+    from pathlib import Path
+
+    configs = sorted((Path(__file__).parents[1] / "configs").glob("*.yaml"))
+    assert configs, "configs/ has no YAML files"
+    for c in configs:
+        load_config([c])
+
+
+def test_mlflow_uri_default_is_sqlite_under_root(tmp_path, monkeypatch):
+    monkeypatch.delenv("ACTIVELO_MLFLOW_URI", raising=False)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    cfg = load_config(None, [f"storage.root={tmp_path}"])
+    assert cfg.mlflow_uri() == f"sqlite:///{tmp_path}/mlflow.db"
+    monkeypatch.setenv("ACTIVELO_MLFLOW_URI", "http://127.0.0.1:5000")
+    assert cfg.mlflow_uri() == "http://127.0.0.1:5000"

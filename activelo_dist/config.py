@@ -98,12 +98,27 @@ class ITSSConfig(Section):
     budget_kind: Literal["sequences", "frames", "metres"] = "sequences"
     budget: float = 0.0
     time_limit_s: float = Field(30.0, gt=0)
+    # Relative MIP gap at which the budgeted (knapsack) solve stops.
+    mip_rel_gap: float = Field(1e-4, ge=0)
+    # Trajectory nodes (core/trajectory.py explains each default): resample the path every
+    # resample_step_m, heading change over window_m, node where it exceeds turn_threshold_deg,
+    # nodes closer than nms_radius_m merged, steps below stop_gate_m (jitter at stops) ignored.
+    resample_step_m: float = Field(1.0, gt=0)
+    window_m: float = Field(20.0, gt=0)
+    turn_threshold_deg: float = Field(30.0, gt=0, lt=180)
+    nms_radius_m: float = Field(20.0, gt=0)
+    stop_gate_m: float = Field(0.2, ge=0)
+    # Where features.parquet is cached: "" = beside the selection output; "root" = under
+    # <storage.root>/features/<catalog+params hash>/.
+    features_cache: Literal["", "root"] = ""
 
 
 class AISConfig(Section):
     h: int = Field(5, ge=1)
     srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
     pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
+    # Divide SRL (m) and PIL (rad^2 + m^2) by their round medians before weighting (core/ais.py).
+    normalise: bool = True
     aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 16 (Sigma scale)
     n_augmentations: int = Field(4, ge=2)
     pair_stride: int = Field(1, ge=1)
@@ -121,6 +136,11 @@ class StrategyConfig(Section):
     epochs_full: int = Field(50, ge=1)
     # Stop adding when the selected share of the pool reaches this fraction (1.0 = no cap).
     max_budget_fraction: float = Field(1.0, gt=0, le=1)
+    # Evaluate on the test groups after every k-th round's training (round 0 and the last always).
+    eval_every: int = Field(1, ge=1)
+    # Reuse a trained checkpoint when another run already trained the very same selection with
+    # the same schedule (activelo/srl/pil share round 0). Costs are still counted per run.
+    share_training: bool = True
 
 
 class EvaluationConfig(Section):
@@ -128,6 +148,29 @@ class EvaluationConfig(Section):
     segment_lengths_m: list[float] = [100, 200, 300, 400, 500, 600, 700, 800]
     step_frames: int = Field(10, ge=1)
     plots: bool = True
+    # Sequences in parallel: "auto" = Ray tasks when Ray is up or there are >= ray_min_sequences,
+    # "ray" = always Ray tasks, "local" = in this process.
+    parallel: Literal["auto", "ray", "local"] = "auto"
+    ray_min_sequences: int = Field(4, ge=1)
+    cpus_per_sequence: float = Field(1.0, gt=0)
+    batch_size: int = Field(8, ge=1)  # inference batch of frame pairs
+    # Classical baselines (`activelo baseline`). Range crop for the frame-to-frame ones (0 = none).
+    baseline_min_range_m: float = Field(0.0, ge=0)
+    baseline_max_range_m: float = Field(0.0, ge=0)
+    icp_voxel_m: float = Field(0.3, gt=0)
+    icp_max_correspondence_m: float = Field(1.0, gt=0)
+    icp_normal_radius_m: float = Field(1.0, gt=0)
+    icp_normal_max_nn: int = Field(30, ge=3)
+    icp_max_iterations: int = Field(100, ge=1)
+    vgicp_downsampling_m: float = Field(0.25, gt=0)
+    vgicp_voxel_resolution_m: float = Field(1.0, gt=0)
+    vgicp_max_correspondence_m: float = Field(1.0, gt=0)
+    vgicp_num_neighbors: int = Field(20, ge=3)
+    vgicp_max_iterations: int = Field(20, ge=1)
+    kiss_max_range_m: float = Field(100.0, gt=0)
+    kiss_min_range_m: float = Field(0.0, ge=0)
+    kiss_voxel_size_m: float = Field(0.0, ge=0)  # 0 = KISS-ICP's default max_range / 100
+    kiss_correct_kitti_scan: bool = False
 
 
 class TrackingConfig(Section):

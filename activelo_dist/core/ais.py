@@ -1,0 +1,148 @@
+"""Active Incremental Selection statistics (paper Eq. 11-17), pure numpy.
+
+Frame convention (shared with the net): for a frame pair (i, j = i+1) the model is called with
+source = Q_j and target = Q_i and predicts ``T_i_j`` (maps points of frame j into frame i; the
+KITTI relative pose). The paper writes the same quantities with the inverse pose (Q_i moved into
+Q_{i+1}); every formula below is the paper's, re-expressed in this convention.
+
+Choices the paper leaves open, made explicit here:
+
+* **SRL (Eq. 11).** The paper's sum of *signed* point-to-plane residuals cancels (points in front
+  of and behind a plane sum to ~0). We use the mean *absolute* residual over the source points,
+  in metres, so a pair's value does not depend on the number of points.
+* **Σ of the augmentations (Eq. 16).** ``Σ = diag(α x, α y, α z, α φ, α θ, α ψ)`` with
+  ``(x, y, z, φ, θ, ψ)`` the *model's predicted* relative pose of the pair (the selection never
+  reads the ground truth of the unselected pool). We read α·|p_k| as the standard deviation of
+  axis k (same units as the pose), floored at ``min_std`` so a near-zero axis (e.g. roll) still
+  gets a perturbation the model must be consistent under.
+* **Rotation variance (Eq. 15).** Mean rotation from the arithmetic mean of Euler angles, as in
+  the paper, then the squared geodesic angle (radians²) to it.
+* **Per-sequence score (Eq. 17).** ``L = (1/n)(α Σ SRL + β Σ PIL)``. SRL is in metres and PIL in
+  rad² + m², so with ``normalise=True`` (default) each term is first divided by its median over
+  the sequences scored in the round; α, β then weigh comparable, unit-free quantities.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from activelo_dist.core.se3 import (
+    euler_to_rotation,
+    make_se3,
+    pose_to_vector,
+    rotation_angle,
+    rotation_to_euler,
+)
+
+# Floors for the augmentation standard deviations (m, rad): 2 cm and 0.1 degree.
+MIN_STD = np.array([0.02, 0.02, 0.02, np.radians(0.1), np.radians(0.1), np.radians(0.1)])
+
+
+def pair_seed(seed: int, round_idx: int, sequence_id: str, pair_index: int) -> np.random.Generator:
+    """A generator seeded by (seed, round, sequence, pair): scores never depend on batch order or workers."""
+    h = int.from_bytes(hashlib.sha256(str(sequence_id).encode()).digest()[:8], "little")
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(round_idx), h, int(pair_index)]))
+
+
+def augmentation_std(T_pred: np.ndarray, scale: float, min_std: np.ndarray = MIN_STD) -> np.ndarray:
+    """Per-axis std ``[6]`` from the predicted pose (Eq. 16: Σ = diag(α x, …, α ψ))."""
+    if not 0.0 < scale < 1.0:
+        raise ValueError(f"augmentation scale must lie in (0, 1), got {scale}")
+    return np.maximum(scale * np.abs(pose_to_vector(T_pred)), min_std)
+
+
+def sample_augmentations(
+    T_pred: np.ndarray, scale: float, n: int, rng: np.random.Generator, min_std: np.ndarray = MIN_STD
+) -> np.ndarray:
+    """``n`` rigid augmentations ΔT_k ``[n, 4, 4]``, each axis independent and zero-mean (Eq. 16)."""
+    std = augmentation_std(T_pred, scale, min_std)
+    d = rng.normal(0.0, 1.0, size=(n, 6)) * std  # [n, 6] (Δx, Δy, Δz, Δφ, Δθ, Δψ)
+    return make_se3(euler_to_rotation(d[:, 3:]), d[:, :3])
+
+
+def augment_points(T_aug: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """``Q^k = ΔR Q + Δt`` for ``xyz [N, 3]`` (normals: use the rotation part only)."""
+    return xyz @ T_aug[:3, :3].T + T_aug[:3, 3]
+
+
+def unaugment(T_pred_aug: np.ndarray, T_aug: np.ndarray) -> np.ndarray:
+    """Map predictions on augmented pairs back to the original pair (Eq. 13).
+
+    The source was moved by ΔT (x_j' = ΔT x_j) and the model predicts T_i_j' (x_i = T_i_j' x_j'),
+    so the original pair's pose is ``T̂_i_j = T_i_j' ΔT``. (The paper's form ΔT⁻¹ f is the same
+    statement in its inverse convention.) ``[..., 4, 4]``.
+    """
+    return np.asarray(T_pred_aug) @ np.asarray(T_aug)
+
+
+def translation_variance(T_hat: np.ndarray) -> float:
+    """Eq. 14: mean squared distance of the c translations to their mean (m²)."""
+    t = np.asarray(T_hat)[:, :3, 3]
+    return float(np.mean(np.sum((t - t.mean(axis=0)) ** 2, axis=1)))
+
+
+def rotation_variance(T_hat: np.ndarray) -> float:
+    """Eq. 15: mean squared geodesic angle (rad²) to the rotation of the mean Euler angles."""
+    R = np.asarray(T_hat)[:, :3, :3]
+    R_bar = euler_to_rotation(rotation_to_euler(R).mean(axis=0))
+    ang = rotation_angle(R_bar.T[None] @ R)
+    return float(np.mean(ang**2))
+
+
+def prediction_inconsistency(T_hat: np.ndarray) -> tuple[float, float, float]:
+    """Eq. 16: ``F_Incon = var(R̂) + var(t̂)``; returns (pil, var_r, var_t)."""
+    var_r = rotation_variance(T_hat)
+    var_t = translation_variance(T_hat)
+    return var_r + var_t, var_r, var_t
+
+
+def scene_reconstruction(abs_residuals: np.ndarray) -> float:
+    """Eq. 11 as used here: mean absolute point-to-plane residual (m) of one pair."""
+    r = np.asarray(abs_residuals, dtype=np.float64)
+    r = r[np.isfinite(r)]
+    return float(np.mean(np.abs(r))) if len(r) else float("nan")
+
+
+def sequence_score(
+    srl_mean: np.ndarray,
+    pil_mean: np.ndarray,
+    srl_weight: float,
+    pil_weight: float,
+    normalise: bool = True,
+) -> np.ndarray:
+    """Eq. 17 per sequence from per-sequence pair means: ``α·mean(SRL) + β·mean(PIL)``.
+
+    (``(1/n)(α Σ SRL + β Σ PIL)`` equals the weighted sum of the two pair means.) With
+    ``normalise`` each term is divided by its median over the sequences given (see module doc).
+    Non-finite inputs give a NaN score (ranked last by the strategies).
+    """
+    srl = np.asarray(srl_mean, dtype=np.float64)
+    pil = np.asarray(pil_mean, dtype=np.float64)
+    if normalise and len(srl):
+        srl = srl / _positive_median(srl)
+        pil = pil / _positive_median(pil)
+    return srl_weight * srl + pil_weight * pil
+
+
+def _positive_median(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    m = float(np.median(x)) if len(x) else 1.0
+    return m if m > 0 else 1.0
+
+
+# ---- the paper's cost formulas (Section "Model Training Efficiency") -------------------------------
+def cost_full(n_total: int, epochs: int = 50) -> int:
+    """L_full = Num(S_total) × 50."""
+    return n_total * epochs
+
+
+def cost_train(n_init: int, h: int, iters: int, epochs_init: int = 15, epochs_round: int = 5) -> int:
+    """L_train = Num(S_init)·15 + Σ_{itr=1}^{iter+1} (Num(S_init) + h·itr)·5."""
+    return n_init * epochs_init + sum((n_init + h * itr) * epochs_round for itr in range(1, iters + 2))
+
+
+def cost_remain(n_total: int, n_init: int, h: int, iters: int) -> int:
+    """L_remain = (N_total − N_init) + Σ_{itr=1}^{iter} (N_total − N_init − h·itr)."""
+    return (n_total - n_init) + sum(n_total - n_init - h * itr for itr in range(1, iters + 1))

@@ -1,0 +1,140 @@
+"""AIS scoring of frame pairs with a trained model (the torch side of Eq. 11-16).
+
+``PairScorer`` holds the model once and scores rows of frame pairs. Each pair is scored on its
+own (one forward batch of 1 + c inputs: the original pair and its c augmentations) with
+augmentations seeded by (seed, round, sequence, pair), so a pair's score does not depend on the
+batch it arrived in, on the number of workers or on the order of batches.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from activelo_dist.core.ais import (
+    pair_seed,
+    prediction_inconsistency,
+    sample_augmentations,
+    scene_reconstruction,
+    unaugment,
+)
+
+logger = logging.getLogger(__name__)
+
+# predictor(src_xyz [B,N,3], tgt_xyz [B,N,3], src_normals [B,N,3], tgt_normals [B,N,3]) -> T_tgt_src [B,4,4]
+Predictor = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ScoreParams:
+    aug_scale: float = 0.5  # α of Eq. 16, in (0, 1)
+    n_augmentations: int = 4  # c
+    seed: int = 0
+    round_idx: int = 0
+
+
+def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """|n · (T q_src − NN(T q_src))| for every source point. ``[N]``."""
+    from activelo_dist.model.loss import point_to_plane_residuals
+
+    with torch.no_grad():
+        r = point_to_plane_residuals(
+            torch.as_tensor(src_xyz[None], dtype=torch.float32),
+            torch.as_tensor(tgt_xyz[None], dtype=torch.float32),
+            torch.as_tensor(tgt_normals[None], dtype=torch.float32),
+            torch.as_tensor(T[None], dtype=torch.float32),
+        )
+    return np.abs(r.detach().cpu().numpy()[0].astype(np.float64))
+
+
+def score_pair(
+    predictor: Predictor,
+    src: dict,
+    tgt: dict,
+    sequence_id: str,
+    pair_index: int,
+    params: ScoreParams,
+) -> dict:
+    """SRL and PIL of one pair. ``src`` is frame j = i+1, ``tgt`` frame i (dicts with xyz, normals)."""
+    rng = pair_seed(params.seed, params.round_idx, sequence_id, pair_index)
+    src_xyz, src_n = np.asarray(src["xyz"], np.float64), np.asarray(src["normals"], np.float64)
+    tgt_xyz, tgt_n = np.asarray(tgt["xyz"], np.float64), np.asarray(tgt["normals"], np.float64)
+    # 1. prediction on the original pair; Σ for the augmentations comes from it (never from GT).
+    T_pred = predictor(src_xyz[None], tgt_xyz[None], src_n[None], tgt_n[None])[0]
+    # 2. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose.
+    srl = scene_reconstruction(point_to_plane_abs(src_xyz, tgt_xyz, tgt_n, T_pred))
+    # 3. c augmentations of Q_{i+1} (Eq. 16), predicted in one batch, mapped back (Eq. 13).
+    T_aug = sample_augmentations(T_pred, params.aug_scale, params.n_augmentations, rng)  # [c, 4, 4]
+    R_aug = T_aug[:, :3, :3]
+    src_aug = np.einsum("kij,nj->kni", R_aug, src_xyz) + T_aug[:, None, :3, 3]
+    src_n_aug = np.einsum("kij,nj->kni", R_aug, src_n)
+    c = len(T_aug)
+    pred_aug = predictor(src_aug, np.repeat(tgt_xyz[None], c, 0), src_n_aug, np.repeat(tgt_n[None], c, 0))
+    T_hat = unaugment(pred_aug, T_aug)
+    # 4. PIL (Eq. 14-16).
+    pil, var_r, var_t = prediction_inconsistency(T_hat)
+    return {
+        "sequence_id": sequence_id,
+        "pair_index": int(pair_index),
+        "srl": srl,
+        "pil": pil,
+        "var_r": var_r,
+        "var_t": var_t,
+        "pred_t_m": float(np.linalg.norm(T_pred[:3, 3])),
+    }
+
+
+def model_predictor(model, device: str = "cpu") -> Predictor:
+    """Wrap the odometry net as a numpy predictor."""
+    from activelo_dist.model.infer import predict_pairs
+
+    def predict(src, tgt, src_n, tgt_n):
+        return predict_pairs(model, src, tgt, src_n, tgt_n)
+
+    return predict
+
+
+class PairScorer:
+    """Scores batches of pair rows (root, sequence_id, frame_i, frame_j, pair_index).
+
+    Built once per worker: loads the checkpoint and the preprocessed-scan cache. Ray Data uses it
+    as the callable class of ``map_batches``.
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | None,
+        cache_root: str,
+        preprocess: dict,
+        params: dict,
+        torch_threads: int = 1,
+        point_columns: int = 4,
+        predictor: Predictor | None = None,
+    ):
+        from activelo_dist.data.preprocess import PreprocessParams, ScanCache
+
+        torch.set_num_threads(max(1, int(torch_threads)))
+        self.params = ScoreParams(**params)
+        self.cache = ScanCache(cache_root, PreprocessParams(**preprocess))
+        self.point_columns = point_columns
+        if predictor is None:
+            from activelo_dist.model.infer import load_checkpoint
+
+            model, _ = load_checkpoint(checkpoint)
+            predictor = model_predictor(model)
+        self.predictor = predictor
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out: dict[str, list] = {}
+        for k in range(len(batch["sequence_id"])):
+            root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])
+            tgt = self.cache.get(root, sid, int(batch["frame_i"][k]))
+            src = self.cache.get(root, sid, int(batch["frame_j"][k]))
+            row = score_pair(self.predictor, src, tgt, sid, int(batch["pair_index"][k]), self.params)
+            for key, v in row.items():
+                out.setdefault(key, []).append(v)
+        return {k: np.asarray(v) for k, v in out.items()}

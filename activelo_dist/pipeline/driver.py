@@ -1,0 +1,419 @@
+"""The active-training loop (paper Algorithm 1) and the driver actor that runs it.
+
+Per strategy × seed the driver keeps the pool state (catalog, selected with the round and reason
+each joined, remaining), runs ITSS for S_init, then per round: train (Ray Train, continuing the
+same model: E_init epochs first, E_round per round after), evaluate on the test groups, score the
+remaining pool (Ray Data actor pool), add the top h, until the rounds or the budget run out.
+
+State is written atomically after every step (``state.json`` in the run folder); a job killed at
+any point and started again with the same config resumes after the last completed step.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from activelo_dist.config import Config, config_to_dict, write_config
+from activelo_dist.core.ais import cost_full, cost_remain, cost_train
+from activelo_dist.data.catalog import read_catalog
+from activelo_dist.errors import ConfigError
+from activelo_dist.pipeline.strategies import get_strategy
+
+logger = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------------
+# persisted run state
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class RunState:
+    strategy: str
+    seed: int
+    run_name: str
+    mlflow_run_id: str | None = None
+    selected: list[dict] = field(default_factory=list)  # {sequence_id, round, reason, score}
+    steps_done: list[str] = field(default_factory=list)
+    checkpoint: str | None = None
+    global_epoch: int = 0
+    costs: dict = field(default_factory=lambda: {"sequence_epochs": 0, "sequence_passes_scored": 0,
+                                                   "pairs_trained": 0, "pairs_scored": 0})
+    rounds: list[dict] = field(default_factory=list)  # per round: metrics, wall times, budget
+    finished: bool = False
+
+    def done(self, step: str) -> bool:
+        return step in self.steps_done
+
+    def selected_ids(self) -> list[str]:
+        return [s["sequence_id"] for s in self.selected]
+
+    def round_record(self, r: int) -> dict:
+        while len(self.rounds) <= r:
+            self.rounds.append({"round": len(self.rounds), "wall_s": {}, "metrics": {}})
+        return self.rounds[r]
+
+
+def save_state(state: RunState, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(asdict(state), indent=1, default=float))
+    os.replace(tmp, path)
+
+
+def load_state(path: Path) -> RunState | None:
+    if not path.is_file():
+        return None
+    return RunState(**json.loads(path.read_text()))
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop for one strategy × seed
+# ---------------------------------------------------------------------------------------------
+class ActiveLoop:
+    """Algorithm 1 for one strategy and seed. Plain object; ``LoopDriver`` runs it as a Ray actor."""
+
+    def __init__(self, cfg: Config, catalog_path: Path, strategy: str, seed: int, run_dir: Path):
+        self.cfg = cfg
+        self.catalog_path = Path(catalog_path)
+        self.strategy = get_strategy(strategy, cfg.ais)
+        self.seed = int(seed)
+        self.run_dir = Path(run_dir)
+        self.state_path = self.run_dir / "state.json"
+        catalog = read_catalog(self.catalog_path)
+        self.pool = catalog.filter(pc.equal(catalog.column("split"), "pool"))
+        self.pool_ids = np.asarray(self.pool.column("sequence_id").to_pylist(), dtype=object)
+        self.n_pool = len(self.pool_ids)
+        self.has_test = bool(pc.any(pc.equal(catalog.column("split"), cfg.evaluation.split)).as_py())
+        if self.n_pool == 0:
+            raise ConfigError(f"{self.catalog_path}: no sequence with split 'pool' to select from")
+        self.state = load_state(self.state_path) or RunState(strategy, self.seed, self.run_dir.name)
+        if self.state.strategy != strategy or self.state.seed != self.seed:
+            raise ConfigError(f"{self.state_path}: belongs to {self.state.strategy}/seed {self.state.seed}")
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _save(self) -> None:
+        save_state(self.state, self.state_path)
+
+    def _mark(self, step: str) -> None:
+        self.state.steps_done.append(step)
+        self._save()
+        logger.info("[%s] step %s done", self.state.run_name, step)
+
+    def _rng(self, purpose: str, r: int) -> np.random.Generator:
+        h = int.from_bytes(hashlib.sha256(f"{self.strategy.name}/{purpose}".encode()).digest()[:4], "little")
+        return np.random.default_rng(np.random.SeedSequence([self.seed, r, h]))
+
+    def remaining_ids(self) -> list[str]:
+        chosen = set(self.state.selected_ids())
+        return [s for s in self.pool_ids if s not in chosen]
+
+    def budget_pct(self) -> float:
+        return 100.0 * len(self.state.selected) / self.n_pool
+
+    def _budget_cap(self) -> int:
+        return int(np.floor(self.cfg.strategy.max_budget_fraction * self.n_pool + 1e-9))
+
+    def _tracker(self):
+        from activelo_dist.pipeline.tracking import Tracker
+
+        return Tracker(self.cfg, self.state, self._save)
+
+    # -- steps ---------------------------------------------------------------------------------
+    def initial_selection(self) -> None:
+        cfg, st = self.cfg, self.state
+        if self.strategy.selects_all:
+            chosen, reason = list(self.pool_ids), "full pool"
+            scores = [None] * len(chosen)
+        elif not self.strategy.init_from_itss:
+            rng = self._rng("init", 0)
+            idx = rng.choice(self.n_pool, size=min(cfg.itss.u, self.n_pool), replace=False)
+            chosen, reason = [str(self.pool_ids[i]) for i in sorted(idx)], "random init"
+            scores = [None] * len(chosen)
+        else:
+            from activelo_dist.pipeline.itss import run_itss
+
+            out = self.cfg.root_path() / "itss" / "selection.json"
+            sel = run_itss(cfg, self.catalog_path, cfg.itss.u, out)
+            chosen, reason = list(sel["selected"]), "itss"
+            per = sel.get("scores") or {}
+            scores = [per.get(s) for s in chosen]
+        st.selected = [{"sequence_id": s, "round": 0, "reason": reason, "score": sc}
+                       for s, sc in zip(chosen, scores, strict=True)]
+        self._tracker().log_selection(0, st.selected)
+        self._mark("init")
+
+    def train(self, r: int) -> None:
+        from activelo_dist.pipeline.train import train_model
+
+        cfg, st = self.cfg, self.state
+        if self.strategy.selects_all:
+            epochs = cfg.strategy.epochs_full
+        else:
+            epochs = cfg.strategy.epochs_init if r == 0 else cfg.strategy.epochs_round
+        ids = st.selected_ids()
+        key = self._training_key(r, epochs)
+        shared = cfg.root_path() / "shared_training" / f"{key}.json"
+        t0 = time.perf_counter()
+        if cfg.strategy.share_training and shared.is_file():
+            res = json.loads(shared.read_text())
+            logger.info("[%s] round %d: reusing training %s (same selection and schedule)", st.run_name, r, key)
+            reused = True
+        else:
+            res = train_model(cfg, self.catalog_path, ids, epochs, st.checkpoint,
+                              run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
+            res = {k: v for k, v in res.items() if k != "history"} | {"history": res.get("history", [])}
+            if cfg.strategy.share_training:
+                shared.parent.mkdir(parents=True, exist_ok=True)
+                tmp = shared.with_name(shared.name + ".tmp")
+                tmp.write_text(json.dumps(res, default=float))
+                os.replace(tmp, shared)
+            reused = False
+        wall = time.perf_counter() - t0
+        st.checkpoint = str(res["checkpoint"])
+        st.global_epoch = int(res["global_epoch"])
+        st.costs["sequence_epochs"] += len(ids) * epochs
+        st.costs["pairs_trained"] += int(res.get("pairs", 0)) * epochs
+        rec = st.round_record(r)
+        rec.update(n_selected=len(ids), budget_pct=self.budget_pct(), epochs=epochs,
+                   train_loss=float(res.get("loss", float("nan"))), training_reused=reused,
+                   training_key=key)
+        rec["wall_s"]["train"] = wall
+        self._tracker().log_round(r, {"train_loss": rec["train_loss"], "budget_pct": rec["budget_pct"],
+                                      "n_selected": len(ids), "wall_train_s": wall, **self._cost_metrics(r)})
+        self._mark(f"train:{r}")
+
+    def _training_key(self, r: int, epochs: int) -> str:
+        """Identifies a training result: the selection history and schedule up to round r."""
+        st, cfg = self.state, self.cfg
+        history = [sorted(s["sequence_id"] for s in st.selected if s["round"] <= k) for k in range(r + 1)]
+        sched = [cfg.strategy.epochs_full if self.strategy.selects_all else
+                 (cfg.strategy.epochs_init if k == 0 else cfg.strategy.epochs_round) for k in range(r + 1)]
+        blob = json.dumps({"h": history, "e": sched, "seed": cfg.train.seed, "full": self.strategy.selects_all,
+                           "model": config_to_dict(cfg)["model"], "train": config_to_dict(cfg)["train"],
+                           "pre": config_to_dict(cfg)["preprocessing"], "cat": str(self.catalog_path)},
+                          sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def evaluate(self, r: int) -> None:
+        from activelo_dist.pipeline.evaluate import evaluate_checkpoint
+
+        st = self.state
+        t0 = time.perf_counter()
+        out_dir = self.run_dir / f"eval_round{r:02d}"
+        res = evaluate_checkpoint(self.cfg, st.checkpoint, self.catalog_path, split=self.cfg.evaluation.split,
+                                  out_dir=out_dir)
+        wall = time.perf_counter() - t0
+        metrics = flatten_eval(res)
+        rec = st.round_record(r)
+        rec["metrics"] = metrics
+        rec["wall_s"]["evaluate"] = wall
+        tracker = self._tracker()
+        tracker.log_round(r, {**metrics, "wall_evaluate_s": wall, "budget_pct": self.budget_pct()})
+        tracker.log_artifacts(out_dir, f"round{r:02d}/eval")
+        self._mark(f"eval:{r}")
+
+    def score(self, r: int) -> None:
+        from activelo_dist.pipeline.scoring import score_sequences, write_scores
+
+        st = self.state
+        remaining = self.remaining_ids()
+        t0 = time.perf_counter()
+        table = score_sequences(self.cfg, st.checkpoint, read_catalog(self.catalog_path), remaining, r,
+                                seed=self.seed)
+        wall = time.perf_counter() - t0
+        path = write_scores(table, self.run_dir / f"scores_round{r:02d}.parquet")
+        st.costs["sequence_passes_scored"] += len(remaining)
+        st.costs["pairs_scored"] += int(pc.sum(table.column("n_pairs")).as_py() or 0)
+        rec = st.round_record(r)
+        rec["wall_s"]["score"] = wall
+        rec["scores_path"] = str(path)
+        tracker = self._tracker()
+        tracker.log_round(r, {"wall_score_s": wall, **self._cost_metrics(r)})
+        tracker.log_artifact(path, f"round{r:02d}")
+        self._mark(f"score:{r}")
+
+    def select(self, r: int) -> None:
+        st, cfg = self.state, self.cfg
+        remaining = self.remaining_ids()
+        h = min(cfg.ais.h, len(remaining), self._budget_cap() - len(st.selected))
+        t0 = time.perf_counter()
+        if self.strategy.needs_scores:
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(st.round_record(r)["scores_path"])
+            cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
+            ids = cols["sequence_id"].tolist()
+        else:
+            ids = remaining
+            cols = {"sequence_id": np.asarray(ids, dtype=object)}
+        scores_all = self.strategy.compute_score(cols, self._rng("select", r)) if ids else np.zeros(0)
+        ranked = self.strategy.rank_scores(ids, scores_all)
+        by_id = dict(zip(ids, scores_all, strict=True))
+        chosen = ranked[:h]
+        new = [{"sequence_id": s, "round": r + 1, "reason": f"{self.strategy.name} top-{h} of {len(ids)}",
+                "score": float(by_id[s]) if np.isfinite(by_id[s]) else None} for s in chosen]
+        st.selected.extend(new)
+        st.round_record(r)["wall_s"]["select"] = time.perf_counter() - t0
+        self._tracker().log_selection(r + 1, new)
+        self._mark(f"select:{r}")
+
+    def _cost_metrics(self, r: int) -> dict:
+        st, cfg = self.state, self.cfg
+        n_init = sum(1 for s in st.selected if s["round"] == 0)
+        return {
+            "cost_sequence_epochs": st.costs["sequence_epochs"],
+            "cost_sequence_passes_scored": st.costs["sequence_passes_scored"],
+            "paper_L_full": cost_full(self.n_pool, cfg.strategy.epochs_full),
+            "paper_L_train": cost_train(n_init, cfg.ais.h, max(r - 1, 0), cfg.strategy.epochs_init,
+                                        cfg.strategy.epochs_round) if r > 0 else n_init * cfg.strategy.epochs_init,
+            "paper_L_remain": cost_remain(self.n_pool, n_init, cfg.ais.h, max(r - 1, 0)) if r > 0 else 0,
+        }
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self) -> dict:
+        cfg, st = self.cfg, self.state
+        tracker = self._tracker()
+        tracker.start(self.strategy.name, self.seed)
+        if st.finished:
+            logger.info("[%s] already finished; nothing to do", st.run_name)
+            return self.summary()
+        if not st.done("init"):
+            write_config(cfg, self.run_dir / "config.yaml")
+            tracker.log_artifact(self.run_dir / "config.yaml", "")
+            self.initial_selection()
+        last_round = 0 if self.strategy.selects_all else cfg.strategy.rounds
+        r = 0
+        while True:
+            if not st.done(f"train:{r}"):
+                self.train(r)
+            is_last = (r >= last_round or not self.remaining_ids()
+                       or len(st.selected) >= self._budget_cap())
+            if self.has_test and (r % cfg.strategy.eval_every == 0 or is_last) and not st.done(f"eval:{r}"):
+                self.evaluate(r)
+            if is_last:
+                break
+            if self.strategy.needs_scores and not st.done(f"score:{r}"):
+                self.score(r)
+            if not st.done(f"select:{r}"):
+                self.select(r)
+            r += 1
+        st.finished = True
+        self._save()
+        tracker.finish(self.run_dir, st.checkpoint)
+        return self.summary()
+
+    def summary(self) -> dict:
+        st = self.state
+        return {
+            "strategy": st.strategy, "seed": st.seed, "run_dir": str(self.run_dir),
+            "mlflow_run_id": st.mlflow_run_id, "selected": st.selected_ids(),
+            "budget_pct": self.budget_pct(), "checkpoint": st.checkpoint, "costs": st.costs,
+            "rounds": [{k: v for k, v in rec.items() if k != "scores_path"} for rec in st.rounds],
+        }
+
+
+def flatten_eval(res: dict) -> dict:
+    """Evaluation JSON → flat MLflow metrics: t_rel/r_rel/rpe per group and their average."""
+    out: dict[str, float] = {}
+    for g, vals in (res.get("groups") or {}).items():
+        for k in ("t_rel", "r_rel", "rpe_t", "rpe_r"):
+            v = vals.get(k)
+            if v is not None and np.isfinite(v):
+                out[f"{g}/{k}"] = float(v)
+    for k in ("t_rel", "r_rel", "rpe_t", "rpe_r"):
+        v = (res.get("avg") or {}).get(k)
+        if v is not None and np.isfinite(v):
+            out[f"avg/{k}"] = float(v)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# whole job: pool, every strategy × seed
+# ---------------------------------------------------------------------------------------------
+def ensure_pool(cfg: Config) -> Path:
+    """The catalog path; generates the configured synthetic pool first when it is absent."""
+    path = cfg.catalog_path()
+    if path.is_file():
+        return path
+    if not cfg.data.synth_preset:
+        raise ConfigError(f"{path}: catalog not found and data.synth_preset is empty (nothing to generate)")
+    from activelo_dist.pipeline.synth_job import generate_pool
+
+    logger.info("catalog %s absent: generating the '%s' synthetic pool", path, cfg.data.synth_preset)
+    return Path(generate_pool(cfg.data.synth_preset, path.parent, cfg.data.synth_seed, None,
+                              cfg.data.kitti_poses, progress=True))
+
+
+def prepare_catalog(cfg: Config, catalog_path: Path) -> Path:
+    """Quarantine bad sequences (or fail at once with data.strict); returns the catalog to use."""
+    from activelo_dist.data.catalog import write_catalog
+    from activelo_dist.data.validate import quarantine, write_quarantine_report
+
+    table = read_catalog(catalog_path)
+    good, report = quarantine(table, strict=cfg.data.strict, point_columns=cfg.data.point_columns)
+    out_dir = cfg.root_path() / "quarantine"
+    write_quarantine_report(report, out_dir / "report.json")
+    if not report:
+        return catalog_path
+    logger.warning("%d sequence(s) quarantined (see %s): %s", len(report), out_dir / "report.json",
+                   ", ".join(f"{r['sequence_id']} ({r['reasons'][0]})" for r in report[:5]))
+    return write_catalog(good, out_dir / "catalog.parquet")
+
+
+def run_name(strategy: str, seed: int) -> str:
+    return f"{strategy}-s{seed}"
+
+
+class LoopDriver:
+    """The driver actor: holds the pool state of every strategy × seed and runs them in turn."""
+
+    def __init__(self, cfg_dict: dict):
+        from activelo_dist.config import Config as _Config
+
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+        self.cfg = _Config.model_validate(cfg_dict)
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        catalog = prepare_catalog(cfg, ensure_pool(cfg))
+        results = []
+        for name in cfg.strategy.names:
+            seeds = cfg.strategy.seeds if name == "random" else cfg.strategy.seeds[:1]
+            for seed in seeds:
+                run_dir = cfg.root_path() / "runs" / cfg.tracking.experiment / run_name(name, seed)
+                results.append(ActiveLoop(cfg, catalog, name, seed, run_dir).run())
+        summary = {"experiment": cfg.tracking.experiment, "catalog": str(catalog), "runs": results}
+        out = cfg.root_path() / "runs" / cfg.tracking.experiment / "summary.json"
+        out.write_text(json.dumps(summary, indent=1, default=float))
+        summary["summary_path"] = str(out)
+        return summary
+
+
+def run_active_loop(cfg: Config) -> dict:
+    """Entry point of `activelo run` and jobs/active_loop.py: the whole job on (local) Ray."""
+    import ray
+
+    from activelo_dist.pipeline.preflight import preflight
+    from activelo_dist.pipeline.ray_utils import init_ray
+
+    for name in cfg.strategy.names:
+        get_strategy(name)  # unknown names fail before any work
+    preflight(cfg)
+    init_ray(cfg.ray)
+    cfg.root_path().mkdir(parents=True, exist_ok=True)
+    actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
+    driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
+    return ray.get(driver.run.remote())
+
+
+def catalog_table(path: Path) -> pa.Table:
+    return read_catalog(path)

@@ -116,7 +116,7 @@ class Open3dICP(FrameToFrame):
     name = "icp"
 
     def __init__(self, point_to_plane: bool, voxel_size_m: float = 0.3, max_correspondence_m: float = 1.0,
-                 normal_radius_m: float = 1.0, normal_max_nn: int = 30, max_iterations: int = 30,
+                 normal_radius_m: float = 1.0, normal_max_nn: int = 30, max_iterations: int = 100,
                  min_range_m: float = 0.0, max_range_m: float = 0.0, constant_velocity: bool = True):
         super().__init__(min_range_m, max_range_m, constant_velocity)
         self.point_to_plane = bool(point_to_plane)
@@ -199,27 +199,27 @@ class VGICP(FrameToFrame):
 class KissICPOdometry(Odometry):
     """KISS-ICP (Vizzo et al., RA-L 2023) as its own odometry pipeline (local map, adaptive threshold).
 
-    KITTI odometry scans are already motion-compensated and carry no per-point time, so
-    deskewing is off by default; frames are assumed consecutive at the LiDAR rate (10 Hz), which
-    is what KISS-ICP's constant-velocity prediction and ``min_motion_th`` (metres per frame) assume.
+    KITTI odometry scans are already motion-compensated and the .bin files carry no per-point
+    time, so deskewing is off. KISS-ICP 1.3's config has no frame-rate field: its constant-velocity
+    prediction is per frame and ``min_motion_th`` is metres per frame, which at the 10 Hz of our
+    data means 1 m/s. ``correct_kitti_scan`` applies KISS-ICP's 0.22° elevation fix for real
+    HDL-64 KITTI scans (off by default: wrong for synthetic scans).
     """
 
     name = "kiss-icp"
 
     def __init__(self, max_range_m: float = 100.0, min_range_m: float = 0.0, voxel_size_m: float = 0.0,
-                 deskew: bool = False, max_points_per_voxel: int = 20, initial_threshold_m: float = 2.0,
-                 min_motion_th_m: float = 0.1, correct_kitti_scan: bool = False, num_threads: int = 1,
-                 rate_hz: float = 10.0):
+                 max_points_per_voxel: int = 20, initial_threshold_m: float = 2.0, min_motion_th_m: float = 0.1,
+                 correct_kitti_scan: bool = False, num_threads: int = 1):
         self.max_range_m = float(max_range_m)
         self.min_range_m = float(min_range_m)
+        # KISS-ICP's own default: voxel = max_range / 100 (1 m at 100 m range).
         self.voxel_size_m = float(voxel_size_m) if voxel_size_m > 0 else self.max_range_m / 100.0
-        self.deskew = bool(deskew)
         self.max_points_per_voxel = int(max_points_per_voxel)
         self.initial_threshold_m = float(initial_threshold_m)
         self.min_motion_th_m = float(min_motion_th_m)
         self.correct_kitti_scan = bool(correct_kitti_scan)
         self.num_threads = int(num_threads)
-        self.rate_hz = float(rate_hz)
         self.reset()
 
     def kiss_config(self):
@@ -228,7 +228,7 @@ class KissICPOdometry(Odometry):
         cfg = KISSConfig()
         cfg.data.max_range = self.max_range_m
         cfg.data.min_range = self.min_range_m
-        cfg.data.deskew = self.deskew
+        cfg.data.deskew = False  # no per-point time in the .bin files; KITTI scans are motion-compensated
         cfg.mapping.voxel_size = self.voxel_size_m
         cfg.mapping.max_points_per_voxel = self.max_points_per_voxel
         cfg.adaptive_threshold.initial_threshold = self.initial_threshold_m
@@ -247,13 +247,7 @@ class KissICPOdometry(Odometry):
             from kiss_icp.pybind import kiss_icp_pybind
 
             xyz = np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(xyz)))
-        if self.deskew:
-            # Per-point time from the azimuth over one sweep (normalised to [0, 1)): the scan is
-            # taken over 1 / rate_hz seconds, which KISS-ICP's deskewing interpolates over.
-            az = np.arctan2(xyz[:, 1], xyz[:, 0])
-            timestamps = 0.5 * (az / np.pi + 1.0)
-        else:
-            timestamps = np.zeros(0)
+        timestamps = np.zeros(0)
         self._kiss.register_frame(xyz, timestamps)
         return np.array(self._kiss.last_pose, dtype=np.float64)
 
@@ -294,7 +288,6 @@ def baseline_params(method: str, ev) -> dict:
         "max_range_m": ev.kiss_max_range_m,
         "min_range_m": ev.kiss_min_range_m,
         "voxel_size_m": ev.kiss_voxel_size_m,
-        "deskew": ev.kiss_deskew,
         "correct_kitti_scan": ev.kiss_correct_kitti_scan,
     }
 

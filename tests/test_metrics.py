@@ -178,8 +178,8 @@ def test_short_sequence_has_no_drift_but_pair_errors():
     row = sequence_errors(T_gt, T_est).summary()
     assert row["t_rel"] is None and row["r_rel"] is None and row["n_segments"] == 0
     assert row["n_pairs"] == 49
-    assert row["rpe_t_m"] == pytest.approx(0.05, abs=1e-9)
-    assert row["rpe_r_deg"] == pytest.approx(0.2, abs=1e-6)
+    assert row["rpe_t"] == pytest.approx(0.05, abs=1e-9)
+    assert row["rpe_r"] == pytest.approx(0.2, abs=1e-6)
     assert row["length_m"] == pytest.approx(49 * 0.8)
 
 
@@ -198,9 +198,9 @@ def test_group_pools_segments_not_sequence_means():
     assert pooled["t_rel"] == pytest.approx((ra["t_rel"] * n_a + rb["t_rel"] * n_b) / (n_a + n_b), rel=1e-12)
     assert pooled["t_rel"] < 0.5 * (ra["t_rel"] + rb["t_rel"])  # pooled weighting, not a mean of means
     assert pooled["n_pairs"] == ra["n_pairs"] + rb["n_pairs"]
-    avg = average_rows([ra, rb, {"t_rel": None, "r_rel": None, "rpe_t_m": 1.0, "rpe_r_deg": None}])
+    avg = average_rows([ra, rb, {"t_rel": None, "r_rel": None, "rpe_t": 1.0, "rpe_r": None}])
     assert avg["t_rel"] == pytest.approx(0.5 * (ra["t_rel"] + rb["t_rel"]))
-    assert avg["rpe_t_m"] == pytest.approx((ra["rpe_t_m"] + rb["rpe_t_m"] + 1.0) / 3)
+    assert avg["rpe_t"] == pytest.approx((ra["rpe_t"] + rb["rpe_t"] + 1.0) / 3)
 
 
 def test_drift_is_invariant_to_conjugation_of_rotation_error():

@@ -185,14 +185,15 @@ def sequence_errors(
     pg = T_gt if T_gt_pairs is None else T_gt_pairs
     pe = T_est if T_est_pairs is None else T_est_pairs
     pt, pr = pair_errors(pg, pe)
-    return SequenceErrors(segments=segs, pair_t_m=pt, pair_r_deg=pr, length_m=float(trajectory_distances(T_gt)[-1]))
+    # The length is that of the pair trajectory (the sensor's path, e.g. the LiDAR's).
+    return SequenceErrors(segments=segs, pair_t_m=pt, pair_r_deg=pr, length_m=float(trajectory_distances(pg)[-1]))
 
 
 def summarize(parts: list[SequenceErrors]) -> dict:
     """Pool sequences (all their segments and pairs) into one row of the tables.
 
     Keys: ``t_rel`` (%), ``r_rel`` (°/100 m) or None without segments, ``n_segments``,
-    ``rpe_t_m``, ``rpe_r_deg`` (mean per-pair errors, None without pairs), ``n_pairs``,
+    ``rpe_t`` [m], ``rpe_r`` [deg] (mean per-pair errors, None without pairs), ``n_pairs``,
     ``length_m`` (sum of the ground-truth path lengths).
     """
     segs = SegmentErrors.concatenate([p.segments for p in parts])
@@ -203,14 +204,14 @@ def summarize(parts: list[SequenceErrors]) -> dict:
         "t_rel": t_rel,
         "r_rel": r_rel,
         "n_segments": len(segs),
-        "rpe_t_m": float(pt.mean()) if len(pt) else None,
-        "rpe_r_deg": float(pr.mean()) if len(pr) else None,
+        "rpe_t": float(pt.mean()) if len(pt) else None,
+        "rpe_r": float(pr.mean()) if len(pr) else None,
         "n_pairs": int(len(pt)),
         "length_m": float(sum(p.length_m for p in parts)),
     }
 
 
-def average_rows(rows: list[dict], keys: tuple[str, ...] = ("t_rel", "r_rel", "rpe_t_m", "rpe_r_deg")) -> dict:
+def average_rows(rows: list[dict], keys: tuple[str, ...] = ("t_rel", "r_rel", "rpe_t", "rpe_r")) -> dict:
     """The paper's "Avg" column: plain mean of the group values, per key, over the groups where defined."""
     out: dict = {}
     for k in keys:

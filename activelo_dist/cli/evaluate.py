@@ -1,0 +1,78 @@
+"""`activelo evaluate` (a trained net) and `activelo baseline` (classical registration)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from activelo_dist.cli.common import ConfigOpt, SetOpt, load
+
+METHODS_HELP = "icp-po2po, icp-po2pl, kiss-icp, vgicp"
+
+
+def _outputs(cfg, out: Path | None, poses_out: Path | None, label: str) -> tuple[Path, Path]:
+    """JSON path (default ``<storage.root>/evaluation/<label>.json``) and the pose folder beside it."""
+    import re
+
+    if out is None:
+        out = cfg.root_path() / "evaluation" / (re.sub(r"[^A-Za-z0-9_.-]+", "_", label) + ".json")
+    out = Path(out)
+    if poses_out is None:
+        poses_out = out.with_name(out.stem + "_poses")
+    return out, Path(poses_out)
+
+
+def _finish(cfg, result: dict, out: Path) -> None:
+    from activelo_dist.pipeline.evaluate import plot_trajectories, render_table, write_result
+
+    if cfg.evaluation.plots:
+        result["plots"] = [str(p) for p in plot_trajectories(result, out.with_name(out.stem + "_plots"))]
+    write_result(result, out)
+    typer.echo(render_table(result))
+    typer.echo(f"\nwrote {out} and pose files to {result['poses_dir']}")
+
+
+def register(app: typer.Typer, data_app: typer.Typer) -> None:
+    @app.command("evaluate")
+    def evaluate(
+        checkpoint: Path = typer.Option(..., "--checkpoint", help="Model checkpoint (from `activelo train`)."),
+        catalog: Path = typer.Option(None, "--catalog", help="catalog.parquet (default: data.catalog)."),
+        split: str = typer.Option(None, "--split", help="Split to evaluate (default: evaluation.split)."),
+        out: Path = typer.Option(None, "--out", help="Result JSON (default <storage.root>/evaluation/…)."),
+        poses_out: Path = typer.Option(None, "--poses-out", help="Folder for the KITTI pose files "
+                                       "(default: <out stem>_poses beside the JSON)."),
+        config: list[Path] = ConfigOpt,
+        set_: list[str] = SetOpt,
+    ) -> None:
+        """KITTI drift (t_rel %, r_rel °/100 m) and per-pair RPE of a trained net, per sequence and group."""
+        from activelo_dist.pipeline.evaluate import checkpoint_predictor, evaluate_predictor
+
+        cfg = load(config, set_)
+        predictor = checkpoint_predictor(cfg, checkpoint)
+        out_json, poses_dir = _outputs(cfg, out, poses_out, predictor["label"])
+        result = evaluate_predictor(cfg, predictor, catalog or cfg.catalog_path(), split or cfg.evaluation.split,
+                                    poses_dir=poses_dir)
+        _finish(cfg, result, out_json)
+
+    @app.command("baseline")
+    def baseline(
+        method: str = typer.Option(..., "--method", help=f"Classical odometry: {METHODS_HELP}."),
+        catalog: Path = typer.Option(None, "--catalog", help="catalog.parquet (default: data.catalog)."),
+        split: str = typer.Option(None, "--split", help="Split to evaluate (default: every sequence)."),
+        out: Path = typer.Option(None, "--out", help="Result JSON (default <storage.root>/evaluation/<method>.json)."),
+        poses_out: Path = typer.Option(None, "--poses-out", help="Folder for the KITTI pose files "
+                                       "(default: <out stem>_poses beside the JSON)."),
+        config: list[Path] = ConfigOpt,
+        set_: list[str] = SetOpt,
+    ) -> None:
+        """Evaluate a classical registration baseline like `evaluate` (same table and JSON)."""
+        from activelo_dist.data.baselines import check_method
+        from activelo_dist.pipeline.evaluate import baseline_predictor, evaluate_predictor
+
+        check_method(method)
+        cfg = load(config, set_)
+        out_json, poses_dir = _outputs(cfg, out, poses_out, method)
+        result = evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog or cfg.catalog_path(), split,
+                                    poses_dir=poses_dir)
+        _finish(cfg, result, out_json)

@@ -1,0 +1,394 @@
+"""Evaluation of an odometry (the net or a classical baseline) on catalog sequences.
+
+Per sequence (one Ray task with 1 CPU, or in this process):
+
+1. predict ``T_world_lidar`` of the scans present (first = identity): the net through
+   ``model.infer.predict_sequence``, a baseline through ``data.baselines.run_baseline_sequence``;
+2. write the prediction as a KITTI pose file (camera-0 frame via ``Tr``, like the ground truth)
+   and the ground truth of the same frames beside it (``gt/<id>.txt``), so the KITTI devkit and
+   evo read the pair as it is;
+3. errors against the ground truth at the scan frames: KITTI drift over 100…800 m segments in the
+   camera frame (what the devkit computes from those files), per-pair RPE in the LiDAR frame.
+
+The driver pools the segments and pairs of each test group (as the devkit pools its result), and
+the "Avg" row is the mean of the group values (the paper's Table I).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from activelo_dist.config import Config
+from activelo_dist.core.metrics import SequenceErrors, average_rows, sequence_errors, summarize
+from activelo_dist.data.catalog import read_catalog
+from activelo_dist.data.kitti import (
+    KittiSequence,
+    cam_to_lidar,
+    lidar_to_cam,
+    load_poses_file,
+    write_kitti_poses,
+    write_poses_file,
+)
+from activelo_dist.errors import ActiveLOError, ConfigError, DataError
+
+logger = logging.getLogger(__name__)
+
+METRIC_KEYS = ("t_rel", "r_rel", "rpe_t", "rpe_r")
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def pose_file_name(sequence_id: str) -> str:
+    """``<id>.txt`` with characters outside ``[A-Za-z0-9_.-]`` replaced (ids become file names)."""
+    return _SAFE.sub("_", str(sequence_id)) + ".txt"
+
+
+# ---------------------------------------------------------------------------------------------
+# predictors (plain dict specs: they travel to Ray workers)
+# ---------------------------------------------------------------------------------------------
+_MODEL_CACHE: dict[tuple, tuple] = {}
+
+
+def _load_model(path: str):
+    """One model per process and checkpoint file (Ray reuses worker processes)."""
+    from activelo_dist.model.infer import load_checkpoint
+
+    st = os.stat(path)
+    key = (os.path.realpath(path), st.st_mtime_ns, st.st_size)
+    if key not in _MODEL_CACHE:
+        _MODEL_CACHE.clear()
+        _MODEL_CACHE[key] = load_checkpoint(path)
+    return _MODEL_CACHE[key]
+
+
+def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> dict:
+    from dataclasses import asdict
+
+    from activelo_dist.data.preprocess import preprocess_params
+
+    path = Path(checkpoint).expanduser()
+    if not path.exists():
+        raise ConfigError(f"{path}: checkpoint not found")
+    return {
+        "kind": "checkpoint",
+        "label": f"net:{path.name}",
+        "checkpoint": str(path.resolve()),
+        "cache_root": str(cfg.root_path() / "cache") if cfg.preprocessing.cache else "",
+        "preprocess": asdict(preprocess_params(cfg.preprocessing)),
+        "batch_size": cfg.evaluation.batch_size,
+        "point_columns": cfg.data.point_columns,
+    }
+
+
+def baseline_predictor(cfg: Config, method: str) -> dict:
+    from activelo_dist.data.baselines import baseline_params
+
+    return {
+        "kind": "baseline",
+        "label": method,
+        "method": method,
+        "params": baseline_params(method, cfg.evaluation),
+        "point_columns": cfg.data.point_columns,
+    }
+
+
+def files_predictor(cfg: Config, poses_dir: str | Path, label: str = "") -> dict:
+    """Existing KITTI pose files ``<poses_dir>/<id>.txt`` (camera frame, one pose per scan), e.g. the
+    output of another odometry or of an earlier evaluation."""
+    poses_dir = Path(poses_dir)
+    if not poses_dir.is_dir():
+        raise ConfigError(f"{poses_dir}: pose folder not found")
+    return {"kind": "files", "label": label or f"files:{poses_dir.name}", "poses_dir": str(poses_dir.resolve()),
+            "point_columns": cfg.data.point_columns}
+
+
+def predict_poses(predictor: dict, root: str, sequence_id: str) -> np.ndarray:
+    """``T_world_lidar [n_scans, 4, 4]`` of one sequence by the predictor spec."""
+    if predictor["kind"] == "files":
+        path = Path(predictor["poses_dir"]) / pose_file_name(sequence_id)
+        return cam_to_lidar(load_poses_file(path), KittiSequence(root, sequence_id).Tr)
+    if predictor["kind"] == "baseline":
+        from activelo_dist.data.baselines import run_baseline_sequence
+
+        return run_baseline_sequence(predictor["method"], predictor["params"], root, sequence_id,
+                                     predictor["point_columns"])
+    if predictor["kind"] == "checkpoint":
+        import torch
+
+        from activelo_dist.data.preprocess import PreprocessParams, ScanCache
+        from activelo_dist.model.infer import predict_sequence
+
+        torch.set_num_threads(1)
+        model, meta = _load_model(predictor["checkpoint"])
+        cache = ScanCache(predictor["cache_root"], PreprocessParams(**predictor["preprocess"])) \
+            if predictor["cache_root"] else None
+        return np.asarray(predict_sequence(model, meta, root, sequence_id, cache,
+                                           batch_size=predictor["batch_size"],
+                                           point_columns=predictor["point_columns"]), dtype=np.float64)
+    raise ConfigError(f"unknown predictor kind {predictor['kind']!r}; expected 'checkpoint', 'baseline' or 'files'")
+
+
+# ---------------------------------------------------------------------------------------------
+# one sequence
+# ---------------------------------------------------------------------------------------------
+def evaluate_poses(seq: KittiSequence, T_pred_lidar: np.ndarray, lengths_m, step_frames: int) -> SequenceErrors:
+    """Errors of a prediction of the scans of ``seq`` against its ground truth at those frames."""
+    frames = seq.scan_frames
+    T_pred_lidar = np.asarray(T_pred_lidar, dtype=np.float64)
+    if T_pred_lidar.shape != (len(frames), 4, 4):
+        raise DataError(f"sequence {seq.sequence_id}: prediction has shape {T_pred_lidar.shape}, expected "
+                        f"({len(frames)}, 4, 4) (one pose per scan in {seq.velodyne_dir})")
+    T_gt_cam = seq.poses_cam[frames]  # [n, 4, 4] as in the pose file
+    T_pred_cam = lidar_to_cam(T_pred_lidar, seq.Tr)  # [n, 4, 4]
+    return sequence_errors(T_gt_cam, T_pred_cam, tuple(lengths_m), step_frames,
+                           T_gt_pairs=seq.poses[frames], T_est_pairs=T_pred_lidar)
+
+
+def evaluate_one(job: dict) -> dict:
+    """Predict, write the pose files, compute errors. Plain in, plain out (a Ray task body)."""
+    row, predictor = job["row"], job["predictor"]
+    sid, root = str(row["sequence_id"]), str(row["root"])
+    t0 = time.perf_counter()
+    out = {"sequence_id": sid, "group": job["group"], "root": root,
+           **{k: row[k] for k in ("domain", "weather", "split") if k in row}}
+    try:
+        seq = KittiSequence(root, sid, predictor.get("point_columns", 4))
+        seq.check_scans_have_poses()
+        if seq.n_scans < 2:
+            raise DataError(f"{seq.velodyne_dir}: sequence {sid} has {seq.n_scans} scans, need at least 2")
+        T_pred = predict_poses(predictor, root, sid)
+        errs = evaluate_poses(seq, T_pred, job["lengths_m"], job["step_frames"])
+        poses_dir = Path(job["poses_dir"])
+        pred_path = write_kitti_poses(poses_dir / pose_file_name(sid), T_pred, seq.Tr)
+        gt_path = write_poses_file(poses_dir / "gt" / pose_file_name(sid), seq.poses_cam[seq.scan_frames])
+        out.update(errs.summary())
+        out.update({"n_scans": int(seq.n_scans), "first_frame": int(seq.scan_frames[0]),
+                    "pose_file": str(pred_path), "gt_pose_file": str(gt_path), "error": None})
+        out["_errors"] = errs
+    except ActiveLOError as exc:
+        if job.get("strict"):
+            raise
+        logger.warning("sequence %s: evaluation failed, left out of the pooled rows: %s", sid, exc)
+        out.update({k: None for k in METRIC_KEYS})
+        out.update({"n_segments": 0, "n_pairs": 0, "error": str(exc), "_errors": None})
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# driver side
+# ---------------------------------------------------------------------------------------------
+def catalog_rows(catalog_path: str | Path, split: str | None) -> list[dict]:
+    """Catalog rows of ``split`` (all rows when None), as plain dicts."""
+    import pyarrow.compute as pc
+
+    table = read_catalog(catalog_path)
+    if split:
+        table = table.filter(pc.equal(table.column("split"), split))
+        if table.num_rows == 0:
+            raise DataError(f"{catalog_path}: no sequences with split == {split!r}")
+    return table.to_pylist()
+
+
+def _use_ray(cfg: Config, n: int) -> bool:
+    mode = cfg.evaluation.parallel
+    if mode == "local":
+        return False
+    if mode == "ray":
+        return True
+    import ray
+
+    return ray.is_initialized() or n >= cfg.evaluation.ray_min_sequences
+
+
+def _run_jobs(cfg: Config, jobs: list[dict], use_ray: bool) -> list[dict]:
+    if not use_ray:
+        return [evaluate_one(j) for j in jobs]
+    import ray
+
+    from activelo_dist.pipeline.ray_utils import init_ray
+
+    init_ray(cfg.ray)
+    task = ray.remote(num_cpus=cfg.evaluation.cpus_per_sequence, max_retries=1)(evaluate_one)
+    refs = [task.remote(j) for j in jobs]
+    index = {r: i for i, r in enumerate(refs)}
+    results: list[dict | None] = [None] * len(refs)
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for ref in done:
+            res = ray.get(ref)
+            results[index[ref]] = res
+            logger.info("evaluated %s (%d/%d) in %.1f s", res["sequence_id"], len(refs) - len(pending),
+                        len(refs), res["seconds"])
+    return results  # type: ignore[return-value]
+
+
+def evaluate_predictor(cfg: Config, predictor: dict, catalog_path: str | Path, split: str | None = "test",
+                       out_dir: str | Path | None = None, poses_dir: str | Path | None = None) -> dict:
+    """Evaluate ``predictor`` on the catalog's ``split`` (all sequences when None).
+
+    Writes the predicted pose files to ``poses_dir`` (default ``<out_dir>/poses``, ``out_dir``
+    defaulting to ``<storage.root>/evaluation/<label>``); with ``out_dir`` given, also
+    ``evaluation.json`` and, if ``evaluation.plots``, ``plots/<id>.png`` there.
+    """
+    ev = cfg.evaluation
+    rows = catalog_rows(catalog_path, split)
+    label = predictor["label"]
+    write_outputs = out_dir is not None
+    out_dir = Path(out_dir) if out_dir is not None else cfg.root_path() / "evaluation" / _SAFE.sub("_", label)
+    poses_dir = Path(poses_dir) if poses_dir is not None else out_dir / "poses"
+    jobs = [{"row": r, "predictor": predictor, "group": r.get("group") or r.get("split") or "all",
+             "lengths_m": list(ev.segment_lengths_m), "step_frames": ev.step_frames,
+             "poses_dir": str(poses_dir), "strict": cfg.data.strict} for r in rows]
+    use_ray = _use_ray(cfg, len(jobs))
+    logger.info("evaluating %s on %d sequences (%s)", label, len(jobs), "Ray tasks" if use_ray else "in process")
+    t0 = time.perf_counter()
+    seq_results = _run_jobs(cfg, jobs, use_ray)
+    result = assemble_result(seq_results, predictor, catalog_path, split, ev, poses_dir)
+    result["wall_s"] = time.perf_counter() - t0
+    if write_outputs:
+        write_result(result, out_dir / "evaluation.json")
+        if ev.plots:
+            result["plots"] = [str(p) for p in plot_trajectories(result, out_dir / "plots")]
+            write_result(result, out_dir / "evaluation.json")
+    return result
+
+
+def assemble_result(seq_results: list[dict], predictor: dict, catalog_path, split, ev, poses_dir) -> dict:
+    """Per-sequence rows → JSON-ready result with pooled group rows and the Avg row."""
+    by_group: dict[str, list[dict]] = {}
+    for r in seq_results:
+        by_group.setdefault(r["group"], []).append(r)
+    groups: dict[str, dict] = {}
+    for g in sorted(by_group):
+        ok = [r for r in by_group[g] if r["_errors"] is not None]
+        row = summarize([r["_errors"] for r in ok])
+        row.update({"n_sequences": len(ok), "n_failed": len(by_group[g]) - len(ok),
+                    "sequences": [r["sequence_id"] for r in by_group[g]]})
+        groups[g] = row
+    sequences = {}
+    for r in seq_results:
+        sequences[r["sequence_id"]] = {k: v for k, v in r.items() if not k.startswith("_")}
+    params = {k: v for k, v in predictor.items() if k not in ("kind", "label")}
+    return {
+        "method": predictor["label"],
+        "kind": predictor["kind"],
+        "params": params,
+        "catalog": str(catalog_path),
+        "split": split,
+        "lengths_m": list(ev.segment_lengths_m),
+        "step_frames": ev.step_frames,
+        "frames": {"drift": "camera-0 frame of the KITTI pose files (as the devkit)", "rpe": "LiDAR frame"},
+        "units": {"t_rel": "%", "r_rel": "deg/100m", "rpe_t": "m", "rpe_r": "deg"},
+        "poses_dir": str(poses_dir),
+        "sequences": sequences,
+        "groups": groups,
+        "avg": average_rows(list(groups.values()), METRIC_KEYS),
+        "n_failed": sum(1 for r in seq_results if r["_errors"] is None),
+    }
+
+
+def evaluate_checkpoint(cfg: Config, checkpoint: str | Path, catalog_path: str | Path, split: str | None = "test",
+                        out_dir: str | Path | None = None, poses_dir: str | Path | None = None) -> dict:
+    """Evaluate a trained net (see ``evaluate_predictor`` for outputs)."""
+    return evaluate_predictor(cfg, checkpoint_predictor(cfg, checkpoint), catalog_path, split, out_dir, poses_dir)
+
+
+def evaluate_baseline(cfg: Config, method: str, catalog_path: str | Path, split: str | None = None,
+                      out_dir: str | Path | None = None, poses_dir: str | Path | None = None) -> dict:
+    """Evaluate a classical baseline (``data.baselines.BASELINES``) the same way."""
+    return evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog_path, split, out_dir, poses_dir)
+
+
+def write_result(result: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2, allow_nan=False))
+    os.replace(tmp, path)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# table and plots
+# ---------------------------------------------------------------------------------------------
+def _fmt(v, nd: int = 2) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def render_table(result: dict) -> str:
+    """Per group: rows = sequences, then the pooled group row; at the end the group rows and Avg."""
+    head = f"{'':<24}{'t_rel[%]':>10}{'r_rel[°/100m]':>15}{'pairs':>8}{'RPE_t[m]':>10}{'RPE_r[°]':>10}"
+
+    def line(name, r):
+        return (f"{name[:24]:<24}{_fmt(r.get('t_rel')):>10}{_fmt(r.get('r_rel')):>15}{r.get('n_pairs', 0):>8d}"
+                f"{_fmt(r.get('rpe_t'), 3):>10}{_fmt(r.get('rpe_r'), 3):>10}")
+
+    out = [f"{result['method']} on {result['catalog']} (split: {result['split'] or 'all'})"]
+    for g, grow in result["groups"].items():
+        out += ["", f"group {g}", head]
+        for sid in grow["sequences"]:
+            s = result["sequences"][sid]
+            out.append(line(sid, s) + ("  FAILED: " + s["error"][:60] if s.get("error") else ""))
+        out.append(line(f"[{g}]", grow))
+    out += ["", "groups", head]
+    for g, grow in result["groups"].items():
+        out.append(line(g, grow))
+    avg = dict(result["avg"])
+    avg["n_pairs"] = sum(g["n_pairs"] for g in result["groups"].values())
+    out.append(line("Avg", avg))
+    return "\n".join(out)
+
+
+def _poses_from_result(result: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for sid, s in result["sequences"].items():
+        if s.get("error") or not s.get("pose_file"):
+            continue
+        Tr = KittiSequence(s["root"], sid).Tr
+        out[sid] = (cam_to_lidar(load_poses_file(s["gt_pose_file"]), Tr), cam_to_lidar(load_poses_file(s["pose_file"]), Tr))
+    return out
+
+
+def plot_trajectories(result_or_poses: dict, out_dir: str | Path) -> list[Path]:
+    """Top-down (LiDAR-frame x-y) plots of prediction vs ground truth, one PNG per sequence.
+
+    ``result_or_poses``: an evaluation result (pose files are read back) or a mapping
+    ``{sequence_id: (T_gt_lidar [n,4,4], T_pred_lidar [n,4,4])}``. The prediction is anchored at
+    the first ground-truth pose.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    poses = _poses_from_result(result_or_poses) if "sequences" in result_or_poses else result_or_poses
+    title = result_or_poses.get("method", "") if "sequences" in result_or_poses else ""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for sid, (T_gt, T_pred) in poses.items():
+        T_gt, T_pred = np.asarray(T_gt), np.asarray(T_pred)
+        T_anchored = T_gt[0] @ np.linalg.inv(T_pred[0]) @ T_pred
+        fig, ax = plt.subplots(figsize=(5, 5), dpi=100)
+        ax.plot(T_gt[:, 0, 3], T_gt[:, 1, 3], "k-", lw=1.5, label="ground truth")
+        ax.plot(T_anchored[:, 0, 3], T_anchored[:, 1, 3], "r--", lw=1.2, label=title or "prediction")
+        ax.plot(T_gt[0, 0, 3], T_gt[0, 1, 3], "ko", ms=4)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"{sid}")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        p = out_dir / (pose_file_name(sid)[:-4] + ".png")
+        fig.savefig(p, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(p)
+    return paths

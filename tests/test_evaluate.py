@@ -212,3 +212,30 @@ def test_cli_baseline_and_unknown_method(short_catalog, tmp_path):
     bad = subprocess.run(cmd[:4] + ["--method", "loam", "--catalog", str(catalog)], capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 1 and "unknown baseline method 'loam'" in bad.stderr
+
+
+def test_evaluate_checkpoint_writes_what_the_net_predicts(short_catalog, tmp_path):
+    """An (untrained) net checkpoint: the written pose files read back are the net's prediction."""
+    torch = pytest.importorskip("torch")
+    infer = pytest.importorskip("activelo_dist.model.infer")
+    from activelo_dist.model.net import OdometryNet
+    from activelo_dist.pipeline.evaluate import evaluate_checkpoint
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    net = OdometryNet(levels=2, feature_dim=8, min_level_points=16)
+    pre = {"min_range_m": 1.0, "max_range_m": 40.0, "voxel_size_m": 0.5, "n_points": 128, "seed": 0}
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    torch.save({"model_state": net.state_dict(), "model_config": net.config(), "preprocess": pre}, ckpt / "model.pt")
+    root, catalog = short_catalog
+    cfg = _cfg(tmp_path, "evaluation.plots=false")
+    res = evaluate_checkpoint(cfg, ckpt, catalog, split="test", out_dir=tmp_path / "ev")
+    assert res["kind"] == "checkpoint" and res["method"] == "net:ckpt" and res["n_failed"] == 0
+    assert (tmp_path / "ev" / "evaluation.json").is_file()
+    model, meta = infer.load_checkpoint(ckpt)
+    for sid, s in res["sequences"].items():
+        assert s["n_pairs"] == 3 and s["rpe_t"] is not None and np.isfinite(s["rpe_t"])
+        T_net = infer.predict_sequence(model, meta, root, sid, None)
+        T_back = cam_to_lidar(load_poses_file(s["pose_file"]), KittiSequence(root, sid).Tr)
+        np.testing.assert_allclose(T_back, T_net, atol=1e-6)

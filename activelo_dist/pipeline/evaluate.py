@@ -126,8 +126,9 @@ def predict_poses(predictor: dict, root: str, sequence_id: str) -> np.ndarray:
 
         torch.set_num_threads(1)
         model, meta = _load_model(predictor["checkpoint"])
-        cache = ScanCache(predictor["cache_root"], PreprocessParams(**predictor["preprocess"])) \
-            if predictor["cache_root"] else None
+        # The net sees scans preprocessed as in training: the checkpoint's parameters win over the config's.
+        params = PreprocessParams.from_dict(meta.get("preprocess") or predictor["preprocess"])
+        cache = ScanCache(predictor["cache_root"] or None, params, predictor["point_columns"])
         return np.asarray(predict_sequence(model, meta, root, sequence_id, cache,
                                            batch_size=predictor["batch_size"],
                                            point_columns=predictor["point_columns"]), dtype=np.float64)

@@ -1,0 +1,114 @@
+"""Generate a synthetic pool: one Ray task per sequence, then ``catalog.parquet``.
+
+``generate_pool(preset, out_dir, ...)`` is what ``activelo data synth`` and the active-loop driver
+call. Sequences already complete on disk with the same spec are kept, so a killed or repeated
+run only does the missing work; each task writes its sequence to a temp folder and renames it
+into place (data/synth/generate.py), so no half sequence is ever taken for a finished one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+
+import ray
+
+from activelo_dist.config import DataConfig, RayConfig
+from activelo_dist.data.catalog import make_catalog, write_catalog
+from activelo_dist.data.synth.generate import TMP_DIR, generate_sequence, is_sequence_complete
+from activelo_dist.data.synth.presets import GENERATOR_VERSION, SequenceSpec, build_preset
+from activelo_dist.errors import ActiveLOError
+from activelo_dist.pipeline.ray_utils import init_ray
+
+logger = logging.getLogger(__name__)
+
+CATALOG_NAME = "catalog.parquet"
+
+
+@ray.remote(num_cpus=1)
+def _generate_task(spec: dict, out_root: str) -> dict:
+    # One core per task: open3d raycasting on one thread (per-core figures, no oversubscription).
+    return generate_sequence(SequenceSpec.model_validate(spec), out_root, nthreads=1)
+
+
+def _run_ray(specs: list[SequenceSpec], out_root: Path, workers: int, progress: bool,
+             ray_cfg: RayConfig | None) -> dict[str, dict]:
+    from tqdm import tqdm
+
+    init_ray(ray_cfg or RayConfig(num_cpus=max(1, workers)))
+    rows: dict[str, dict] = {}
+    pending = list(specs)
+    in_flight: dict = {}
+    bar = tqdm(total=len(specs), desc="synth sequences", unit="seq", disable=not progress)
+    try:
+        while pending or in_flight:
+            while pending and len(in_flight) < max(1, workers):
+                spec = pending.pop(0)
+                in_flight[_generate_task.remote(spec.model_dump(mode="json"), str(out_root))] = spec
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            for ref in done:
+                spec = in_flight.pop(ref)
+                try:
+                    rows[spec.sequence_id] = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    for ref_left in in_flight:
+                        ray.cancel(ref_left)
+                    cause = getattr(exc, "cause", None)
+                    if isinstance(cause, ActiveLOError):
+                        raise cause from None
+                    raise
+                bar.update(1)
+                bar.set_postfix_str(spec.sequence_id)
+    finally:
+        bar.close()
+    return rows
+
+
+def generate_pool(
+    preset_name: str,
+    out_dir: str | Path,
+    seed: int = 0,
+    workers: int = 2,
+    kitti_poses: str | Path | None = None,
+    progress: bool = True,
+    ray_cfg: RayConfig | None = None,
+    in_process: bool = False,
+) -> Path:
+    """Generate preset ``preset_name`` under ``out_dir`` (KITTI layout) and write its catalog.
+
+    ``kitti_poses``: KITTI poses folder for presets that replay real trajectories (default
+    ``DataConfig().kitti_poses``); a missing folder raises DataError naming --kitti-poses /
+    data.kitti_poses. ``workers``: sequences generated at once (Ray tasks of one CPU each);
+    ``in_process``: no Ray, one sequence after another in this process. Returns the catalog path.
+    """
+    if kitti_poses is None:
+        kitti_poses = DataConfig().kitti_poses
+    specs = build_preset(preset_name, seed=seed, kitti_poses=kitti_poses)
+    out_root = Path(out_dir).expanduser().resolve()
+    out_root.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(out_root / TMP_DIR, ignore_errors=True)  # leftovers of a killed run
+
+    todo = [s for s in specs if not is_sequence_complete(out_root, s)]
+    logger.info("preset %s (seed %d): %d sequences, %d already complete in %s", preset_name, seed, len(specs),
+                len(specs) - len(todo), out_root)
+    rows: dict[str, dict] = {}
+    if todo:
+        if in_process:
+            from tqdm import tqdm
+
+            for spec in tqdm(todo, desc="synth sequences", unit="seq", disable=not progress):
+                rows[spec.sequence_id] = generate_sequence(spec, out_root, nthreads=0)
+        else:
+            rows.update(_run_ray(todo, out_root, workers, progress, ray_cfg))
+    for spec in specs:  # complete ones: the row comes from the files
+        if spec.sequence_id not in rows:
+            rows[spec.sequence_id] = generate_sequence(spec, out_root)
+    table = make_catalog([rows[s.sequence_id] for s in specs])
+    path = write_catalog(table, out_root / CATALOG_NAME)
+    (out_root / "synth_preset.json").write_text(json.dumps(
+        {"preset": preset_name, "seed": int(seed), "kitti_poses": str(kitti_poses), "generator_version": GENERATOR_VERSION,
+         "sequences": [s.sequence_id for s in specs]}, indent=1))
+    logger.info("wrote %s (%d sequences)", path, table.num_rows)
+    return path

@@ -154,3 +154,12 @@ def test_object_store_root(tmp_path):
     cfg = load_config(None, ["storage.root=nosuchscheme://bucket/runs"])
     with pytest.raises(StorageError, match="default sqlite MLflow database"):
         preflight(cfg)
+
+
+def test_default_sqlite_under_a_bad_root_is_one_problem(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(StorageError) as ei:
+        preflight(load_config(None, [f"storage.root={afile / 'sub'}"]))
+    msg = str(ei.value)
+    assert msg.count(" | ") == 0 and "storage.root" in msg and "MLflow" not in msg

@@ -144,11 +144,11 @@ def check_mlflow(uri: str, timeout_s: float = HTTP_TIMEOUT_S) -> str | None:
         if db in ("", ":memory:"):
             return None
         why = _probe_local_dir(Path(db).expanduser().resolve().parent)
-        return f"sqlite database folder {why}" if why else None
+        return f"sqlite database folder: {why}" if why else None
     if uri.startswith("file://") or "://" not in uri:
         path = uri[len("file://"):] if uri.startswith("file://") else uri
         why = _probe_local_dir(Path(path).expanduser().resolve())
-        return f"MLflow file store {why}" if why else None
+        return f"MLflow file store: {why}" if why else None
     logger.info("MLflow tracking URI %s: scheme not checked by preflight", uri)
     return None
 
@@ -167,7 +167,8 @@ def preflight(cfg: Config) -> None:
             f"storage.root {cfg.storage.root!r} is an object store, where the default sqlite MLflow database "
             "cannot live; set storage.mlflow_uri or ACTIVELO_MLFLOW_URI to an MLflow tracking server"
         )
-    elif cfg.tracking.enabled:
+    elif cfg.tracking.enabled and not (problems and mlflow_uri_source(cfg).startswith("the default")):
+        # (a default sqlite store under an unwritable root adds nothing to the storage.root problem)
         uri = cfg.mlflow_uri()
         why = check_mlflow(uri)
         if why:

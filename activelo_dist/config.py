@@ -91,6 +91,9 @@ class ITSSConfig(Section):
     domain: str = "general"
     lambdas: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
     n_intervals: int = Field(2, ge=1)
+    # equal_count: sorted values cut into n equal-count groups (default); equal_width: n bins of
+    # equal width over [min, max] (another reading of the paper; empty bins are an error).
+    interval_kind: Literal["equal_count", "equal_width"] = "equal_count"
     normalisation: Literal["robust", "minmax", "none"] = "robust"
     outlier_eps_m: float = Field(0.3, gt=0)
     frame_stride: int = Field(1, ge=1)

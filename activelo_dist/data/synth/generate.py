@@ -139,7 +139,9 @@ def build_world(spec: SequenceSpec, nthreads: int = 0) -> SequenceWorld:
 
     static = build_static_world(spec.scene, path, s_range, bounds, corridor, terrain, _rng(spec.seed, "scene"))
     static_layer = MeshLayer(static.vertices, static.triangles, static.labels, static.albedo)
-    highway = spec.trajectory.style == "highway"
+    # Highway traffic for highway drives (procedural style, or a fast KITTI replay such as 01).
+    mean_speed = float(s_frames[-1] / max(len(s_frames) - 1, 1) * sp.rate_hz)
+    highway = spec.trajectory.style == "highway" or mean_speed > 15.0
     traffic = Traffic(spec.traffic, path, terrain, s_frames, sp.rate_hz,
                       (float(s_frames[scan_frames[0]]), float(s_frames[scan_frames[-1]])), highway, _rng(spec.seed, "traffic"))
     return SequenceWorld(spec, T_world_lidar, scan_frames, terrain, path, static, static_layer, traffic,

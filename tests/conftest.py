@@ -7,6 +7,8 @@ REPO = Path(__file__).resolve().parents[1]
 KITTI_ROOT = Path(os.environ.get("ACTIVELO_KITTI_ROOT", REPO.parent / "shared" / "data" / "kitti"))
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# Local test clusters stay on the loopback (see activelo_dist/pipeline/ray_utils.py).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,24 @@ from activelo_dist.config import RayConfig
 logger = logging.getLogger(__name__)
 
 
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def _loopback_only() -> None:
+    """Keep a local single-node cluster on 127.0.0.1.
+
+    Ray 2.60 resolves a loopback ``node_ip_address`` to the host's routable address and binds
+    its services there and on 0.0.0.0. Ray's single-machine mode (the one it uses on macOS and
+    Windows, switched by ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``) keeps every address on the
+    loopback. The variable is read at import, so it is set for the processes Ray starts (they
+    inherit the environment) and the already-imported constant is set for this process.
+    """
+    os.environ[LOOPBACK_ENV] = "0"
+    from ray._private import ray_constants
+
+    ray_constants.ENABLE_RAY_CLUSTER = False
+
+
 def init_ray(ray_cfg: RayConfig | None = None, **overrides) -> None:
     """Join the cluster named by ``ray.address`` (or ``RAY_ADDRESS``) or start a local one.
 
@@ -27,6 +45,8 @@ def init_ray(ray_cfg: RayConfig | None = None, **overrides) -> None:
     if address:
         kwargs["address"] = address
     else:
+        if cfg.node_ip_address in ("127.0.0.1", "localhost"):
+            _loopback_only()
         kwargs.update(
             num_cpus=cfg.num_cpus,
             include_dashboard=cfg.include_dashboard,

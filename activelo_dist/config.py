@@ -49,39 +49,64 @@ class DataConfig(Section):
 
 
 class PreprocessingConfig(Section):
+    # Range crop (m) around the sensor, then optional ground removal below ground_height_m (z, sensor frame).
     min_range_m: float = Field(1.0, ge=0)
     max_range_m: float = Field(60.0, gt=0)
     remove_ground: bool = False
     ground_height_m: float = -1.5
     voxel_size_m: float = Field(0.3, gt=0)
+    # Normals: open3d hybrid search (radius, max_nn), oriented towards the sensor at the origin.
     normal_radius_m: float = Field(1.0, gt=0)
     normal_max_nn: int = Field(30, ge=3)
-    # Fixed number of points per scan fed to the net (8192 in the paper for GPU runs).
-    n_points: int = Field(1024, ge=16)
+    # Fixed number of points per scan fed to the net: 512 on CPU (>= 150 training pairs/s on one
+    # core), 8192 as in the paper for GPU runs (docs/model.md, paper_scale). Points are drawn
+    # without replacement in a random order seeded by (seed, sequence, frame); padded by repetition.
+    n_points: int = Field(512, ge=16)
+    seed: int = 0
     cache: bool = True
 
 
 class ModelConfig(Section):
-    levels: int = Field(3, ge=1, le=5)
-    feature_dim: int = Field(32, ge=4)
-    knn: int = Field(16, ge=2)
-    damping: float = Field(1e-3, ge=0)
+    # HPPLO-Net-style pyramid (docs/model.md). Defaults are the fast CPU setting; paper_scale in docs.
+    levels: int = Field(2, ge=1, le=5)
+    feature_dim: int = Field(16, ge=4)
+    knn: int = Field(8, ge=2)  # neighbours of the feature graphs
+    corr_knn: int = Field(8, ge=1)  # target candidates of each soft correspondence
+    level_ratio: float = Field(0.5, gt=0, le=1)  # points of level l = n_points * ratio^(levels-1-l)
+    min_level_points: int = Field(32, ge=8)
+    coarse_layers: int = Field(2, ge=1)  # edge layers at the coarsest level
+    edge_levels: int = Field(1, ge=1)  # levels (from the coarsest) with kNN edge layers; finer: point-wise
+    # Extra correspondence + solve passes at the finest level: 1 = better poses, ~25 % slower.
+    refine_steps: int = Field(0, ge=0)
+    damping: float = Field(1e-3, ge=0)  # relative Levenberg damping of the 6x6 solve
+    solver_iterations: int = Field(1, ge=1)  # Gauss-Newton steps per level
+    normal_knn: int = Field(12, ge=3)  # only when no normals are given
+    sigma_coarse_m: float = Field(2.0, gt=0)
+    sigma_fine_m: float = Field(0.5, gt=0)
 
 
 class TrainConfig(Section):
     num_workers: int = Field(1, ge=1)
+    # CPUs per Ray Train worker; torch threads per worker = max(1, int(cpus_per_worker)).
     cpus_per_worker: float = Field(1.0, gt=0)
     use_gpu: bool = False
-    batch_size: int = Field(4, ge=1)
+    batch_size: int = Field(8, ge=1)  # per worker
     lr: float = Field(1e-3, gt=0)
     lr_after: float = Field(1e-4, gt=0)
-    lr_drop_epoch: int = Field(15, ge=0)
+    lr_drop_epoch: int = Field(15, ge=0)  # in global epochs across rounds
     betas: tuple[float, float] = (0.9, 0.99)
     # Frame pairs per sequence used for training (stride over the consecutive pairs).
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)  # 0 = all
     supervised_weight: float = Field(0.0, ge=0)
+    # Unsupervised loss: trimmed Huber point-to-plane at every level (model/loss.py).
+    huber_delta_m: float = Field(0.1, gt=0)
+    max_corr_dist_m: float = Field(2.0, gt=0)
+    level_decay: float = Field(0.5, gt=0)
     max_failures: int = Field(2, ge=0)
+    checkpoints_to_keep: int = Field(2, ge=1)
+    # Preprocessed scans (+ their graphs) kept in each worker's memory across epochs.
+    memory_cache_mb: int = Field(1024, ge=0)
     seed: int = 0
 
 
@@ -122,11 +147,16 @@ class AISConfig(Section):
     pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
     # Divide SRL (m) and PIL (rad^2 + m^2) by their round medians before weighting (core/ais.py).
     normalise: bool = True
+    # SRL residuals are truncated here (m): a point without counterpart costs this much.
+    srl_max_residual_m: float = Field(0.5, gt=0)
     aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 16 (Sigma scale)
     n_augmentations: int = Field(4, ge=2)
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)
     num_actors: int = Field(1, ge=1)
+    # CPUs reserved per scoring actor (torch runs one thread per actor); below 1 leaves room
+    # for the light stages around the actor pool on a 2-CPU machine.
+    cpus_per_actor: float = Field(0.9, gt=0)
     batch_size: int = Field(4, ge=1)
 
 

@@ -83,6 +83,7 @@ def test_augment_points_is_rigid():
 
 def test_scene_reconstruction_is_mean_absolute():
     assert scene_reconstruction(np.array([0.1, -0.3, np.nan, 0.2])) == pytest.approx(0.2)
+    assert scene_reconstruction(np.array([0.1, -3.0, 0.2]), max_residual=0.5) == pytest.approx(0.8 / 3)
 
 
 def test_sequence_score_weights_and_normalisation():

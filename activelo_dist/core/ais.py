@@ -9,7 +9,10 @@ Choices the paper leaves open, made explicit here:
 
 * **SRL (Eq. 11).** The paper's sum of *signed* point-to-plane residuals cancels (points in front
   of and behind a plane sum to ~0). We use the mean *absolute* residual over the source points,
-  in metres, so a pair's value does not depend on the number of points.
+  in metres, so a pair's value does not depend on the number of points, each residual truncated
+  at ``max_residual`` (0.5 m by default): a point with no counterpart in the other scan (a snow
+  flake, a moving object, a region seen once) then costs a fixed penalty instead of an arbitrary
+  nearest-neighbour distance, which otherwise dominates the mean on sparse, sub-sampled scans.
 * **Σ of the augmentations (Eq. 16).** ``Σ = diag(α x, α y, α z, α φ, α θ, α ψ)`` with
   ``(x, y, z, φ, θ, ψ)`` the *model's predicted* relative pose of the pair (the selection never
   reads the ground truth of the unselected pool). We read α·|p_k| as the standard deviation of
@@ -98,11 +101,11 @@ def prediction_inconsistency(T_hat: np.ndarray) -> tuple[float, float, float]:
     return var_r + var_t, var_r, var_t
 
 
-def scene_reconstruction(abs_residuals: np.ndarray) -> float:
-    """Eq. 11 as used here: mean absolute point-to-plane residual (m) of one pair."""
+def scene_reconstruction(abs_residuals: np.ndarray, max_residual: float = np.inf) -> float:
+    """Eq. 11 as used here: mean absolute point-to-plane residual (m) of one pair, truncated."""
     r = np.asarray(abs_residuals, dtype=np.float64)
     r = r[np.isfinite(r)]
-    return float(np.mean(np.abs(r))) if len(r) else float("nan")
+    return float(np.mean(np.minimum(np.abs(r), max_residual))) if len(r) else float("nan")
 
 
 def sequence_score(

@@ -35,6 +35,7 @@ class ScoreParams:
     n_augmentations: int = 4  # c
     seed: int = 0
     round_idx: int = 0
+    srl_max_residual_m: float = 0.5  # truncation of the point-to-plane residuals (core/ais.py)
 
 
 def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -66,7 +67,7 @@ def score_pair(
     # 1. prediction on the original pair; Σ for the augmentations comes from it (never from GT).
     T_pred = predictor(src_xyz[None], tgt_xyz[None], src_n[None], tgt_n[None])[0]
     # 2. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose.
-    srl = scene_reconstruction(point_to_plane_abs(src_xyz, tgt_xyz, tgt_n, T_pred))
+    srl = scene_reconstruction(point_to_plane_abs(src_xyz, tgt_xyz, tgt_n, T_pred), params.srl_max_residual_m)
     # 3. c augmentations of Q_{i+1} (Eq. 16), predicted in one batch, mapped back (Eq. 13).
     T_aug = sample_augmentations(T_pred, params.aug_scale, params.n_augmentations, rng)  # [c, 4, 4]
     R_aug = T_aug[:, :3, :3]
@@ -98,17 +99,44 @@ def model_predictor(model, device: str = "cpu") -> Predictor:
     return predict
 
 
+def expand_pairs(root: str, sequence_id: str, stride: int = 1, max_pairs: int = 0, point_columns: int = 4) -> list[dict]:
+    """Frame pairs (i, i+1) of one sequence whose two scans are present, every ``stride``-th."""
+    from activelo_dist.data.kitti import KittiSequence
+
+    seq = KittiSequence(root, sequence_id, point_columns)
+    pairs = seq.consecutive_scan_pairs(1)[::stride]
+    if max_pairs and len(pairs) > max_pairs:
+        # evenly spread over the sequence, deterministic
+        idx = np.linspace(0, len(pairs) - 1, max_pairs).round().astype(int)
+        pairs = [pairs[i] for i in sorted(set(idx))]
+    return [
+        {"root": str(root), "sequence_id": str(sequence_id), "frame_i": i, "frame_j": j, "pair_index": k}
+        for k, (i, j) in enumerate(pairs)
+    ]
+
+
+def reduce_pairs(rows: dict[str, np.ndarray], sequence_id: str) -> dict:
+    """Per-sequence means of the pair statistics, summed in pair order (deterministic)."""
+    n = len(rows.get("pair_index", []))
+    out: dict = {"sequence_id": sequence_id, "n_pairs": n}
+    order = np.argsort(rows["pair_index"], kind="stable") if n else np.zeros(0, int)
+    for key in ("srl", "pil", "var_r", "var_t"):
+        vals = np.asarray(rows.get(key, []), dtype=np.float64)[order]
+        finite = vals[np.isfinite(vals)]
+        out[key] = float(np.sum(finite) / len(finite)) if len(finite) else float("nan")
+    return out
+
+
 class PairScorer:
     """Scores batches of pair rows (root, sequence_id, frame_i, frame_j, pair_index).
 
-    Built once per worker: loads the checkpoint and the preprocessed-scan cache. Ray Data uses it
-    as the callable class of ``map_batches``.
+    Built once per worker: loads the checkpoint and the preprocessed-scan cache.
     """
 
     def __init__(
         self,
         checkpoint: str | None,
-        cache_root: str,
+        cache_root: str | None,
         preprocess: dict,
         params: dict,
         torch_threads: int = 1,
@@ -119,7 +147,7 @@ class PairScorer:
 
         torch.set_num_threads(max(1, int(torch_threads)))
         self.params = ScoreParams(**params)
-        self.cache = ScanCache(cache_root, PreprocessParams(**preprocess))
+        self.cache = ScanCache(cache_root, PreprocessParams.from_dict(preprocess), point_columns)
         self.point_columns = point_columns
         if predictor is None:
             from activelo_dist.model.infer import load_checkpoint
@@ -128,7 +156,23 @@ class PairScorer:
             predictor = model_predictor(model)
         self.predictor = predictor
 
+    def score_sequences(self, batch: dict[str, np.ndarray], stride: int = 1, max_pairs: int = 0) -> dict[str, np.ndarray]:
+        """Catalog rows (root, sequence_id) -> one reduced row per sequence (streams its scans)."""
+        out: dict[str, list] = {}
+        for k in range(len(batch["sequence_id"])):
+            pairs = expand_pairs(str(batch["root"][k]), str(batch["sequence_id"][k]), stride, max_pairs,
+                                 self.point_columns)
+            scored = self.score_pair_rows({key: np.asarray([p[key] for p in pairs]) for key in pairs[0]}) if pairs else {}
+            row = reduce_pairs(scored, str(batch["sequence_id"][k]))
+            for key, v in row.items():
+                out.setdefault(key, []).append(v)
+        return {k: np.asarray(v) for k, v in out.items()}
+
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return self.score_pair_rows(batch)
+
+    def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair."""
         out: dict[str, list] = {}
         for k in range(len(batch["sequence_id"])):
             root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])
@@ -138,3 +182,14 @@ class PairScorer:
             for key, v in row.items():
                 out.setdefault(key, []).append(v)
         return {k: np.asarray(v) for k, v in out.items()}
+
+
+class SequenceScorer(PairScorer):
+    """The callable class of the Ray Data scoring job: catalog rows in, per-sequence scores out."""
+
+    def __init__(self, *args, stride: int = 1, max_pairs: int = 0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.stride, self.max_pairs = stride, max_pairs
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:  # type: ignore[override]
+        return self.score_sequences(batch, self.stride, self.max_pairs)

@@ -349,8 +349,8 @@ def ensure_pool(cfg: Config) -> Path:
     from activelo_dist.pipeline.synth_job import generate_pool
 
     logger.info("catalog %s absent: generating the '%s' synthetic pool", path, cfg.data.synth_preset)
-    return Path(generate_pool(cfg.data.synth_preset, path.parent, cfg.data.synth_seed, None,
-                              cfg.data.kitti_poses, progress=True))
+    return Path(generate_pool(cfg.data.synth_preset, path.parent, cfg.data.synth_seed, cfg.ray.num_cpus,
+                              cfg.data.kitti_poses, progress=True, ray_cfg=cfg.ray))
 
 
 def prepare_catalog(cfg: Config, catalog_path: Path) -> Path:

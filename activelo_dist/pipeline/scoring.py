@@ -1,11 +1,14 @@
-"""AIS scoring as a Ray Data job: pairs of the unselected sequences → per-sequence SRL/PIL.
+"""AIS scoring as a Ray Data job: the unselected sequences → per-sequence SRL/PIL.
 
-catalog rows ──flat_map──► frame pairs ──map_batches(PairScorer, ActorPoolStrategy)──► pair scores
-            ──groupby(sequence_id).map_groups──► one row per sequence ──► scores.parquet
+catalog rows (k blocks) ──map_batches(SequenceScorer, ActorPoolStrategy, 1 sequence a batch)──►
+    each actor expands a sequence into its frame pairs, scores them (streaming its scans through
+    the preprocessed-scan cache) and reduces them ──► one row per sequence ──► scores.parquet
 
 The checkpoint is loaded once per actor. Pair scores are seeded per (round, sequence, pair) and
-reduced per sequence in pair order, so the table does not depend on the number of actors or on
-the order of batches.
+reduced in pair order inside one sequence, so the table does not depend on the number of actors
+or the order of batches. The unit of work is a sequence, so nothing is shuffled (an all-to-all
+stage would need CPUs that a full actor pool holds on a small machine) and an actor's memory is
+bounded by one sequence's pair statistics plus two scans.
 """
 
 from __future__ import annotations
@@ -24,7 +27,6 @@ import ray
 from activelo_dist.config import Config
 from activelo_dist.core.ais import sequence_score
 from activelo_dist.data.catalog import read_catalog
-from activelo_dist.data.kitti import KittiSequence
 from activelo_dist.pipeline.ray_utils import init_ray
 
 logger = logging.getLogger(__name__)
@@ -32,46 +34,21 @@ logger = logging.getLogger(__name__)
 SCORE_COLUMNS = ["sequence_id", "srl", "pil", "var_r", "var_t", "combined", "n_pairs", "round", "checkpoint_id"]
 
 
-def expand_pairs(row: dict, stride: int = 1, max_pairs: int = 0, point_columns: int = 4) -> list[dict]:
-    """Frame pairs (i, i+stride) of one sequence whose two scans are present."""
-    seq = KittiSequence(row["root"], row["sequence_id"], point_columns)
-    pairs = seq.consecutive_scan_pairs(1)[::stride]
-    if max_pairs and len(pairs) > max_pairs:
-        # evenly spread over the sequence, deterministic
-        idx = np.linspace(0, len(pairs) - 1, max_pairs).round().astype(int)
-        pairs = [pairs[i] for i in sorted(set(idx))]
-    return [
-        {"root": row["root"], "sequence_id": row["sequence_id"], "frame_i": i, "frame_j": j, "pair_index": k}
-        for k, (i, j) in enumerate(pairs)
-    ]
-
-
-def reduce_sequence(group: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Per-sequence means of the pair statistics, summed in pair order (deterministic)."""
-    order = np.argsort(group["pair_index"], kind="stable")
-    out = {"sequence_id": np.asarray([group["sequence_id"][0]])}
-    for key in ("srl", "pil", "var_r", "var_t"):
-        vals = np.asarray(group[key], dtype=np.float64)[order]
-        finite = vals[np.isfinite(vals)]
-        out[key] = np.asarray([float(np.sum(finite) / len(finite)) if len(finite) else np.nan])
-    out["n_pairs"] = np.asarray([len(order)], dtype=np.int64)
-    return out
-
-
 def scorer_kwargs(cfg: Config, checkpoint: str, round_idx: int, seed: int) -> dict:
-    from dataclasses import asdict
-
     from activelo_dist.data.preprocess import preprocess_params
+    from activelo_dist.pipeline.train import cache_root
 
+    root = cache_root(cfg)  # the same preprocessed-scan cache as training
     return {
         "checkpoint": str(checkpoint),
-        "cache_root": str(cfg.root_path() / "cache"),
-        "preprocess": asdict(preprocess_params(cfg.preprocessing)),
+        "cache_root": None if root is None else str(root),
+        "preprocess": preprocess_params(cfg.preprocessing).to_dict(),
         "params": {
             "aug_scale": cfg.ais.aug_scale,
             "n_augmentations": cfg.ais.n_augmentations,
             "seed": seed,
             "round_idx": round_idx,
+            "srl_max_residual_m": cfg.ais.srl_max_residual_m,
         },
         "torch_threads": 1,
         "point_columns": cfg.data.point_columns,
@@ -94,28 +71,28 @@ def score_sequences(
     sub = catalog.filter(pc.is_in(catalog.column("sequence_id"), value_set=pa.array(sequence_ids)))
     sub = sub.select(["root", "sequence_id"])
     n_actors = num_actors or cfg.ais.num_actors
-    stride, max_pairs, cols = cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, cfg.data.point_columns
     t0 = time.perf_counter()
-    ds = (
-        ray.data.from_arrow(sub)
-        .repartition(max(1, min(len(sequence_ids), 4 * n_actors)))
-        .flat_map(lambda r: expand_pairs(r, stride, max_pairs, cols))
-        .map_batches(
-            _scorer_class(),
-            fn_constructor_kwargs=scorer_kwargs(cfg, checkpoint, round_idx, seed),
-            compute=ray.data.ActorPoolStrategy(size=n_actors),
-            batch_size=cfg.ais.batch_size,
-            num_cpus=1,
-            # a dying actor is restarted and its batches retried: scores stay complete
-            max_restarts=3,
-            max_task_retries=3,
-        )
-        .groupby("sequence_id")
-        .map_groups(reduce_sequence, batch_format="numpy")
+    # k blocks of sequences: enough for every actor to get work, few enough to stay cheap
+    n = len(sub)
+    k = max(1, min(n, max(4 * n_actors, n // 256)))
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    blocks = [sub.slice(a, b - a) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+    kwargs = scorer_kwargs(cfg, checkpoint, round_idx, seed)
+    kwargs.update(stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
+    ds = ray.data.from_arrow(blocks).map_batches(
+        _scorer_class(),
+        fn_constructor_kwargs=kwargs,
+        compute=ray.data.ActorPoolStrategy(size=n_actors),
+        batch_size=1,
+        num_cpus=cfg.ais.cpus_per_actor,
+        # a dying actor is restarted and its batches retried: scores stay complete
+        max_restarts=3,
+        max_task_retries=3,
     )
-    table = ds.to_arrow_refs()
-    table = pa.concat_tables(ray.get(table)) if table else _empty_scores()
-    table = table.sort_by("sequence_id")
+    blocks = [t for t in ray.get(ds.to_arrow_refs()) if t.num_rows]
+    table = pa.concat_tables(blocks, promote_options="default") if blocks else _empty_scores()
+    schema = _empty_scores().schema
+    table = table.select(schema.names).cast(schema).sort_by("sequence_id")
     missing = sorted(set(sequence_ids) - set(table.column("sequence_id").to_pylist()))
     if missing:
         # sequences without a single scan pair cannot be scored; they keep NaN (ranked last)
@@ -142,9 +119,9 @@ def score_sequences(
 
 
 def _scorer_class():
-    from activelo_dist.model.scoring import PairScorer
+    from activelo_dist.model.scoring import SequenceScorer
 
-    return PairScorer
+    return SequenceScorer
 
 
 def _empty_scores() -> pa.Table:

@@ -1,0 +1,168 @@
+"""AIS scoring: equivariance, snow sensitivity of SRL, and independence from the actor count."""
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import torch
+
+from activelo_dist.config import load_config
+from activelo_dist.core.se3 import se3_inverse
+from activelo_dist.model.scoring import ScoreParams, score_pair
+from tests.helpers import box_scene_points, small_pose
+
+
+def kabsch(src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+    """Rigid transform mapping src onto tgt (corresponding rows)."""
+    cs, ct = src.mean(0), tgt.mean(0)
+    U, _, Vt = np.linalg.svd((src - cs).T @ (tgt - ct))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, ct - R @ cs
+    return T
+
+
+def kabsch_predictor(src, tgt, src_n, tgt_n):
+    return np.stack([kabsch(s, t) for s, t in zip(src, tgt, strict=True)])
+
+
+def _pair(T_i_j: np.ndarray, n: int = 600):
+    """Frame j points and the same points seen from frame i (exact correspondences, same order)."""
+    P_j = box_scene_points(n, seed=1)
+    P_i = P_j @ T_i_j[:3, :3].T + T_i_j[:3, 3]
+    normals = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return {"xyz": P_j, "normals": normals}, {"xyz": P_i, "normals": normals @ T_i_j[:3, :3].T}
+
+
+def test_pil_is_zero_for_an_equivariant_predictor():
+    T_true = small_pose(0.8, 0.1, 0.02, 0.01, -0.01, 0.05)
+    src, tgt = _pair(T_true)
+    row = score_pair(kabsch_predictor, src, tgt, "seq", 0, ScoreParams(aug_scale=0.5, n_augmentations=6))
+    assert row["pil"] < 1e-12
+    assert row["pred_t_m"] == pytest.approx(np.linalg.norm(T_true[:3, 3]), abs=1e-9)
+
+
+def test_pil_is_positive_for_a_predictor_that_ignores_the_input():
+    T_true = small_pose(0.8, 0.1, 0.02, 0.01, -0.01, 0.05)
+    src, tgt = _pair(T_true)
+
+    def constant(src, tgt, src_n, tgt_n):
+        return np.repeat(T_true[None], len(src), 0)
+
+    row = score_pair(constant, src, tgt, "seq", 0, ScoreParams(aug_scale=0.5, n_augmentations=6))
+    assert row["pil"] > 1e-4
+    # and SRL is ~0 for the true pose on exact correspondences, large for a wrong pose
+    assert row["srl"] < 1e-3
+
+    def wrong(src, tgt, src_n, tgt_n):
+        return np.repeat((T_true @ small_pose(1.0, 0.5, 0, 0, 0, 0.1))[None], len(src), 0)
+
+    assert score_pair(wrong, src, tgt, "seq", 0, ScoreParams())["srl"] > 0.05
+
+
+def test_pair_scores_are_seeded_per_pair():
+    T_true = small_pose()
+    src, tgt = _pair(T_true)
+
+    def noisy(src, tgt, src_n, tgt_n):  # depends on the input only
+        return np.stack([kabsch(s, t) @ small_pose(0.01 * s[0, 0], 0, 0, 0, 0, 0) for s, t in zip(src, tgt, strict=True)])
+
+    a = score_pair(noisy, src, tgt, "seq", 3, ScoreParams(seed=1, round_idx=2))
+    b = score_pair(noisy, src, tgt, "seq", 3, ScoreParams(seed=1, round_idx=2))
+    c = score_pair(noisy, src, tgt, "seq", 4, ScoreParams(seed=1, round_idx=2))
+    assert a == b and a["pil"] != c["pil"]
+
+
+# ---- with the real net and the synthetic generator -------------------------------------------------
+@pytest.fixture(scope="module")
+def snow_pair_pool(tmp_path_factory):
+    """The same sequence (scene, trajectory, traffic) generated clear and in heavy snow."""
+    from activelo_dist.data.catalog import make_catalog, write_catalog
+    from activelo_dist.data.synth.generate import generate_sequence
+    from activelo_dist.data.synth.presets import QUICK16, WeatherSpec, build_preset
+
+    root = tmp_path_factory.mktemp("snowpool")
+    spec = next(s for s in build_preset("tiny", seed=0) if s.sequence_id == "clear000")
+    spec = spec.model_copy(update={"sensor": QUICK16})  # the quickstart pool's 16-beam sensor
+    clear = spec.model_copy(update={"sequence_id": "copy_clear"})
+    snow = spec.model_copy(update={"sequence_id": "copy_snow", "domain": "snowy",
+                                   "weather": WeatherSpec(kind="snow", snow_rate_mm_h=8.0)})
+    rows = [generate_sequence(s, root, nthreads=1) for s in (clear, snow)]
+    cat = write_catalog(make_catalog(rows), root / "catalog.parquet")
+    return root, cat
+
+
+@pytest.fixture(scope="module")
+def net_checkpoint(tmp_path_factory, snow_pair_pool):
+    """The net after a short unsupervised training on the clear copy (a model, not a random init)."""
+    from activelo_dist.model.loss import loss_params
+    from activelo_dist.model.net import build_model, model_params
+    from activelo_dist.model.pairs import PairLoader, training_pairs
+    from activelo_dist.pipeline.train import make_optimizer, save_checkpoint, scan_cache, train_step
+
+    root, cat = snow_pair_pool
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    cfg = _cfg(tmp_path_factory.mktemp("train_root"))
+    model = build_model(cfg.model)
+    opt = make_optimizer(model, 1e-3, (0.9, 0.99))
+    rows = training_pairs(cat, ["copy_clear"])
+    loader = PairLoader(scan_cache(cfg), model_params(cfg.model))
+    for step in range(80):
+        batch = loader.batch_from_rows([rows[(2 * step + k) % len(rows)] for k in range(2)])
+        train_step(model, opt, batch, loss_params(cfg.train))
+    d = tmp_path_factory.mktemp("ckpt")
+    save_checkpoint(d, model, opt, model_params(cfg.model), {}, 1, [])
+    return d
+
+
+def _cfg(root: Path, n_actors: int = 1):
+    return load_config(None, [f"storage.root={root}", f"ais.num_actors={n_actors}", "ais.n_augmentations=3",
+                              "ais.batch_size=2", "preprocessing.n_points=512"])
+
+
+def test_srl_ranks_heavy_snow_above_clear_copy(snow_pair_pool, net_checkpoint, tmp_path):
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.model.scoring import SequenceScorer
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+
+    root, cat = snow_pair_pool
+    cfg = _cfg(tmp_path)
+    scorer = SequenceScorer(**scorer_kwargs(cfg, str(net_checkpoint), 0, 0))
+    rows = read_catalog(cat).select(["root", "sequence_id"]).to_pydict()
+    out = scorer({k: np.asarray(v) for k, v in rows.items()})
+    srl = dict(zip(out["sequence_id"], out["srl"], strict=True))
+    assert list(out["n_pairs"]) == [9, 9]
+    assert srl["copy_snow"] > 1.1 * srl["copy_clear"], srl
+
+
+@pytest.mark.ray
+def test_scores_identical_with_one_and_two_actors(ray_local, snow_pair_pool, net_checkpoint, tmp_path):
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.pipeline.scoring import SCORE_COLUMNS, score_sequences
+
+    root, cat = snow_pair_pool
+    catalog = read_catalog(cat)
+    ids = catalog.column("sequence_id").to_pylist()
+    t1 = score_sequences(_cfg(tmp_path, 1), str(net_checkpoint), catalog, ids, round_idx=1)
+    t2 = score_sequences(_cfg(tmp_path, 2), str(net_checkpoint), catalog, ids, round_idx=1)
+    assert t1.column_names == SCORE_COLUMNS
+    assert t1.column("sequence_id").to_pylist() == sorted(ids)
+    assert t1.column("n_pairs").to_pylist() == [9, 9]
+    assert t1.equals(t2), (t1.to_pydict(), t2.to_pydict())
+    assert np.all(np.isfinite(t1.column("combined").to_numpy()))
+    # a different round draws different augmentations
+    t3 = score_sequences(_cfg(tmp_path, 1), str(net_checkpoint), catalog, ids, round_idx=2)
+    assert t3.column("pil").to_pylist() != t1.column("pil").to_pylist()
+    assert isinstance(t1, pa.Table)
+
+
+def test_unaugment_convention_matches_net_convention():
+    """T_i_j' ΔT = T_i_j: an exact predictor of the augmented pair maps back to the truth."""
+    from activelo_dist.core.ais import unaugment
+
+    T = small_pose(0.5, 0.1, 0.0, 0.0, 0.0, 0.1)
+    A = small_pose(0.1, -0.2, 0.05, 0.01, 0.02, -0.03)
+    assert np.allclose(unaugment(T @ se3_inverse(A), A), T)

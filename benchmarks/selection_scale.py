@@ -8,8 +8,8 @@ real KITTI features) is written to parquet per size. Timed from the table in mem
 columns) to the selection: robust normalisation, F_Var + F_Impor, equal-count intervals, the
 exact reduction + tiny MILP (HiGHS via cvxpy). ``parquet_read_s`` is reading the seven needed
 columns back. The plain MILP runs with a time limit (status "timeout" when it hits it) for
-sizes up to ``--plain-max``; larger sizes are marked "skipped" (the smaller size already shows
-it does not finish). ``--ray`` also times the Ray Data candidate path (per-block candidates,
+sizes up to ``--plain-max``, in a child process killed after ``--plain-wall`` seconds in all
+(cvxpy's compile is outside HiGHS' limit), also recorded as "timeout". ``--ray`` also times the Ray Data candidate path (per-block candidates,
 merged on the driver) for each size.
 
 Last stdout line: one JSON object.
@@ -64,13 +64,45 @@ def select_from_columns(cols: dict, u: int, n_intervals: int, lambdas, normalisa
     return select_plain_milp(score, a, b, u, so_iv.n, v_iv.n, time_limit_s=plain_limit)
 
 
+def _num(x):
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
+def _plain_worker(path: str, u: int, n_intervals: int, lambdas, norm: str, limit: float, q) -> None:
+    t = pq.read_table(path, columns=COLS)
+    cols = {c: t.column(c).to_numpy() for c in COLS}
+    t0 = time.perf_counter()
+    r = select_from_columns(cols, u, n_intervals, lambdas, norm, plain_limit=limit)
+    q.put({"plain_s": time.perf_counter() - t0, "plain_status": r.status, "plain_objective": r.objective, "plain_gap": r.gap})
+
+
+def run_plain(path, u, n_intervals, lambdas, norm, limit: float, wall: float) -> dict:
+    """Plain MILP in a child process: HiGHS gets ``limit``; cvxpy's compile is not covered by it, so
+    the child is killed after ``wall`` seconds in all and recorded as a timeout."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # not fork: the parent may hold Ray threads
+    q = ctx.Queue()
+    p = ctx.Process(target=_plain_worker, args=(str(path), u, n_intervals, lambdas, norm, limit, q))
+    t0 = time.perf_counter()
+    p.start()
+    p.join(wall)
+    if p.is_alive():
+        p.kill()
+        p.join()
+        return {"plain_s": time.perf_counter() - t0, "plain_status": "timeout", "plain_objective": None,
+                "plain_gap": None, "plain_note": f"killed after {wall:.0f} s wall (cvxpy compile + HiGHS)"}
+    return q.get()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="*", type=int, default=[1000, 10_000, 100_000, 1_000_000])
     ap.add_argument("--u", type=int, default=6)
     ap.add_argument("--n-intervals", type=int, default=2)
     ap.add_argument("--plain-limit", type=float, default=120.0)
-    ap.add_argument("--plain-max", type=int, default=100_000)
+    ap.add_argument("--plain-max", type=int, default=1_000_000)
+    ap.add_argument("--plain-wall", type=float, default=300.0, help="kill the plain MILP after this many s in all")
     ap.add_argument("--ray", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -93,12 +125,9 @@ def main() -> None:
         row = {"pool": n, "exact_s": exact_s, "parquet_read_s": read_s, "exact_variables": ex.n_variables,
                "exact_candidates": ex.n_candidates, "objective": ex.objective, "selected": ex.selected.tolist()}
         if n <= args.plain_max:
-            t0 = time.perf_counter()
-            pl = select_from_columns(cols, args.u, args.n_intervals, lambdas, norm, plain_limit=args.plain_limit)
-            row.update(plain_s=time.perf_counter() - t0, plain_status=pl.status, plain_objective=pl.objective,
-                       plain_gap=pl.gap)
-            if pl.status == "optimal":
-                row["same_objective"] = bool(abs(pl.objective - ex.objective) <= 1e-7 * max(1.0, abs(ex.objective)))
+            row.update(run_plain(path, args.u, args.n_intervals, lambdas, norm, args.plain_limit, args.plain_wall))
+            if row["plain_status"] == "optimal":
+                row["same_objective"] = bool(abs(row["plain_objective"] - ex.objective) <= 1e-7 * max(1.0, abs(ex.objective)))
         else:
             row.update(plain_s=None, plain_status="skipped", plain_objective=None)
         if args.ray:
@@ -129,6 +158,8 @@ def main() -> None:
         "parquet_read_seconds_by_pool": {str(r["pool"]): round(r["parquet_read_s"], 4) for r in rows},
         "plain_seconds_by_pool": {str(r["pool"]): (round(r["plain_s"], 3) if r.get("plain_s") is not None else None) for r in rows},
         "plain_status_by_pool": {str(r["pool"]): r["plain_status"] for r in rows},
+        "plain_objective_by_pool": {str(r["pool"]): _num(r.get("plain_objective")) for r in rows},
+        "exact_objective_by_pool": {str(r["pool"]): r["objective"] for r in rows},
         "same_objective_where_both_optimal": all(r.get("same_objective", True) for r in rows),
         "exact_1e6_seconds": next((round(r["exact_s"], 4) for r in rows if r["pool"] == 1_000_000), None),
         "ray_seconds_by_pool": {str(r["pool"]): round(r["ray_s"], 3) for r in rows if "ray_s" in r} or None,

@@ -504,14 +504,18 @@ def select_knapsack(scores, costs, budget: float, so_cell, v_cell, n_so: int | N
     cf, af, bf, wf = c[fits], a[fits], b[fits], w[fits]
     M = _coverage_matrix(af, bf, n_so, n_v)
     prob, x, elapsed, info = _solve_binary(cf, lambda x: [wf @ x <= budget, M @ x >= 1], len(fits), time_limit_s, mip_rel_gap)
-    if x.value is None:
+    valid = x.value is not None
+    if valid:
+        pick = np.flatnonzero(x.value > 0.5)
+        valid = bool(wf[pick].sum() <= budget * (1 + 1e-9) and np.all(M[:, pick].sum(axis=1) >= 1))
+    if not valid:
         if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise SelectionError(
                 f"no selection within budget {budget:g} covers every interval; raise the budget or lower itss.n_intervals"
             )
         raise SelectionError(f"the knapsack MILP stopped without a feasible selection ({prob.status}) "
                              f"after {elapsed:.1f} s; raise itss.time_limit_s")
-    sel = fits[np.flatnonzero(x.value > 0.5)]
+    sel = fits[pick]
     obj = float(c[sel].sum())
     bound, gap = _highs_bound_gap(info, obj)
     status = "optimal" if gap is not None and gap <= mip_rel_gap + 1e-9 else "feasible"

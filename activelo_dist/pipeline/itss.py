@@ -199,7 +199,8 @@ def _log_mlflow(cfg, params: dict, metrics: dict, artifacts: list[Path]) -> str 
         art = (cfg.root_path() / "mlartifacts").as_uri() if uri.startswith("sqlite") else None
         mlflow.create_experiment(cfg.tracking.experiment, artifact_location=art)
     mlflow.set_experiment(cfg.tracking.experiment)
-    with mlflow.start_run(run_name="itss") as run:
+    # nested when a caller (e.g. the active-learning driver) already has a run open
+    with mlflow.start_run(run_name="itss", nested=mlflow.active_run() is not None) as run:
         mlflow.log_params({k: (str(v)[:500]) for k, v in params.items()})
         mlflow.log_metrics({k: float(v) for k, v in metrics.items() if v is not None and np.isfinite(v)})
         for a in artifacts:
@@ -284,6 +285,7 @@ def run_itss(cfg, catalog_path, u: int | None, out_path, use_ray: bool = True) -
         "features_path": str(features_path),
         "features_reused": reused,
         "catalog": str(catalog_path),
+        "scores": {ids[i]: float(score[i]) for i in res.selected},
         "sequences": [
             {"sequence_id": ids[i], "score": float(score[i]), "F_var": float(_col(table, "F_var")[i]),
              "F_impor": float(_col(table, "F_impor")[i]), "s_o": float(_col(table, "s_o")[i]),

@@ -94,8 +94,10 @@ def test_run_completes_and_logs_everything(uninterrupted):
 
     client = MlflowClient(f"sqlite:///{root}/mlflow.db")
     exp = client.get_experiment_by_name("e2e")
-    runs = client.search_runs([exp.experiment_id])
+    runs = client.search_runs([exp.experiment_id], filter_string="tags.`activelo.kind` = 'loop'")
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"
+    itss = client.search_runs([exp.experiment_id], filter_string="tags.`mlflow.runName` = 'itss'")
+    assert len(itss) == 1  # ITSS logged its selection in the same experiment
     run = runs[0]
     hist = client.get_metric_history(run.info.run_id, "budget_pct")
     assert sorted({m.step for m in hist}) == [0, 1]

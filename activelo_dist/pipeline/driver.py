@@ -369,6 +369,20 @@ def prepare_catalog(cfg: Config, catalog_path: Path) -> Path:
     return write_catalog(good, out_dir / "catalog.parquet")
 
 
+def check_budget(cfg: Config, catalog_path: Path) -> None:
+    """Impossible budgets fail before any work starts, naming the key to change."""
+    table = read_catalog(catalog_path)
+    d = table.select(["split", "domain"]).to_pydict()
+    n_pool = sum(1 for s in d["split"] if s == "pool")
+    n_dom = sum(1 for s, m in zip(d["split"], d["domain"], strict=True) if s == "pool" and m == cfg.itss.domain)
+    if cfg.itss.u > n_pool:
+        raise ConfigError(f"itss.u = {cfg.itss.u} is larger than the pool ({n_pool} sequences in {catalog_path})")
+    uses_itss = any(get_strategy(n).init_from_itss and not get_strategy(n).selects_all for n in cfg.strategy.names)
+    if uses_itss and cfg.itss.u > n_dom:
+        raise ConfigError(f"itss.u = {cfg.itss.u} but the pool has only {n_dom} sequences of domain "
+                          f"'{cfg.itss.domain}' (itss.domain) to choose the initial set from")
+
+
 def run_name(strategy: str, seed: int) -> str:
     return f"{strategy}-s{seed}"
 
@@ -385,6 +399,7 @@ class LoopDriver:
     def run(self) -> dict:
         cfg = self.cfg
         catalog = prepare_catalog(cfg, ensure_pool(cfg))
+        check_budget(cfg, catalog)
         results = []
         for name in cfg.strategy.names:
             seeds = cfg.strategy.seeds if name == "random" else cfg.strategy.seeds[:1]
@@ -407,6 +422,12 @@ def run_active_loop(cfg: Config) -> dict:
 
     for name in cfg.strategy.names:
         get_strategy(name)  # unknown names fail before any work
+    if "://" in cfg.storage.root:
+        raise ConfigError(
+            f"storage.root {cfg.storage.root!r}: the active loop keeps its pool, run state and checkpoints on a "
+            "filesystem path; on a cluster mount the shared store on every node (NFS, a PVC, s3fs/gcsfuse) and "
+            "set storage.root to that path (see docs/cluster.md)"
+        )
     preflight(cfg)
     init_ray(cfg.ray)
     cfg.root_path().mkdir(parents=True, exist_ok=True)

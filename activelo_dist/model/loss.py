@@ -19,7 +19,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from activelo_dist.model.solver import transform
 
@@ -45,11 +47,31 @@ def loss_params(train_cfg) -> LossParams:
     return LossParams.from_dict(train_cfg.model_dump())
 
 
+def build_trees(ref: torch.Tensor) -> list | None:
+    """k-d trees of ``ref [B, m, 3]`` on CPU (reused across pyramid levels); ``None`` on a GPU."""
+    if ref.device.type != "cpu" or ref.shape[1] <= 64:
+        return None
+    r = ref.detach().float().numpy()
+    return [cKDTree(r[b]) for b in range(r.shape[0])]
+
+
 @torch.no_grad()
-def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Nearest ``ref`` point of each query point. ``[B,n,3],[B,m,3] -> (idx [B,n], dist [B,n])``."""
+def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | None = None):
+    """Nearest ``ref`` point of each query point. ``[B,n,3],[B,m,3] -> (idx [B,n], dist [B,n])``.
+
+    k-d trees on CPU (``trees`` from ``build_trees`` or built here); blocked dense distances on a GPU.
+    """
     B, n, _ = query.shape
     m = ref.shape[1]
+    if trees is None and query.device.type == "cpu" and m > 64:
+        trees = build_trees(ref)
+    if trees is not None:
+        q = query.detach().float().cpu().numpy()
+        dist = np.empty((B, n), dtype=np.float32)
+        idx = np.empty((B, n), dtype=np.int64)
+        for b in range(B):
+            dist[b], idx[b] = trees[b].query(q[b], 1)
+        return torch.from_numpy(idx).to(query.device), torch.from_numpy(dist).to(query.device)
     rows = max(1, _NN_BLOCK // max(1, m * B))
     idx, dist = [], []
     for s in range(0, n, rows):
@@ -65,10 +87,10 @@ def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
 
 
-def point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T) -> tuple[torch.Tensor, torch.Tensor]:
+def point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T, trees=None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(|residual| [B,N], nearest-neighbour distance [B,N])`` of ``T @ src`` against the target."""
     p = transform(T, src_xyz.float())  # [B, N, 3]
-    idx, dist = nearest_neighbours(p.detach(), tgt_xyz.float())
+    idx, dist = nearest_neighbours(p.detach(), tgt_xyz.float(), trees)
     q = _gather(tgt_xyz.float(), idx)
     n = _gather(tgt_normals.float(), idx)
     r = ((p - q) * n).sum(-1).abs()  # Eq. 11 per point
@@ -108,8 +130,9 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
     total = torch.zeros((), dtype=torch.float32, device=tgt_xyz.device)
     cap = huber(torch.tensor(params.max_corr_dist_m), params.huber_delta_m)
     stats: dict[str, float] = {}
+    trees = build_trees(tgt_xyz)
     for l, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"])):
-        r, dist = point_to_plane_terms(src_l, tgt_xyz, tgt_normals, T_l)
+        r, dist = point_to_plane_terms(src_l, tgt_xyz, tgt_normals, T_l, trees)
         # Trimmed Huber: points without a target within max_corr_dist cost a constant.
         h = torch.where(dist <= params.max_corr_dist_m, huber(r, params.huber_delta_m), cap.to(r))
         lvl = h.mean()

@@ -5,9 +5,11 @@ Reads top to bottom like the backbone of the paper (HPPLO-Net, Zhou et al. 2023)
 1. **Point pyramid.** Level ``l`` (0 = coarsest) keeps ``n_l = N * level_ratio^(L-1-l)`` points
    by an even stride over the input order. Preprocessed scans come in a seeded random order
    (``data/preprocess.py``), so a stride is a random subsample without any extra cost.
-2. **Local features.** Two edge layers per level on the kNN graph of that level
-   (``torch.cdist`` + ``topk``): ``h_i = max_j relu(G(x_j, p_j) + C(x_i, -p_i))`` then a point-wise
-   MLP (translation invariant; coarse levels see larger neighbourhoods because they are sparser).
+2. **Local features.** Edge layers on the kNN graph of the coarsest level
+   (``h_i = MLP(max_j relu(G x_j + P p_j + C x_i - P p_i))``, translation invariant; the sparse
+   coarse level sees wide neighbourhoods), propagated to finer levels from each point's nearest
+   coarser point (one more edge layer, or a point-wise MLP on the densest levels). The kNN graphs
+   depend on one cloud only: a data loader computes them once per scan (``pyramid_graphs``).
 3. **Soft correspondence (flow) per level.** The source, warped by the pose so far, looks up its
    ``corr_knn`` nearest target points; a cost volume of feature similarity and geometry
    (offset, distance, normal agreement, point-to-plane offset) gives softmax weights, hence a soft
@@ -15,7 +17,8 @@ Reads top to bottom like the backbone of the paper (HPPLO-Net, Zhou et al. 2023)
 4. **Per-point weights** ``w_i = sigmoid(MLP(...))`` (uncertainty x rigidity/inlier mask).
 5. **Weighted point-to-plane solve** (``model/solver.py``): a damped 6x6 Gauss-Newton step gives the
    level's motion ``dT_l``; the pose is composed coarse to fine ``T_l = dT_l @ T_{l-1}`` and the
-   source is warped by it before the next, finer level.
+   source is warped by it before the next, finer level (``refine_steps`` extra passes repeat the
+   finest level with re-found neighbours).
 
 Convention (everyone relies on it): ``net(src_xyz, tgt_xyz, src_normals, tgt_normals)`` with
 ``src`` = the later frame ``j = i+1`` and ``tgt`` = the earlier frame ``i``; ``out["T"]`` is
@@ -28,7 +31,9 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from torch import nn
 
 from activelo_dist.model.solver import identity, rotate, solve_point_to_plane, transform
@@ -38,12 +43,17 @@ from activelo_dist.model.solver import identity, rotate, solve_point_to_plane, t
 class NetParams:
     """Plain arguments of ``OdometryNet`` (the ModelConfig fields; stored in checkpoints)."""
 
-    levels: int = 3
+    levels: int = 2
     feature_dim: int = 16
     knn: int = 8
     corr_knn: int = 8
     level_ratio: float = 0.5
     min_level_points: int = 32
+    coarse_layers: int = 2
+    # Levels (from the coarsest) whose features use kNN edge layers; finer ones are point-wise.
+    edge_levels: int = 1
+    # Extra correspondence + solve passes at the finest level (re-found neighbours, own weights).
+    refine_steps: int = 0
     damping: float = 1e-3
     solver_iterations: int = 1
     normal_knn: int = 12
@@ -66,22 +76,54 @@ def build_model(model_cfg) -> OdometryNet:
     return OdometryNet(**asdict(model_params(model_cfg)))
 
 
+# Query x reference sizes up to which a dense distance matrix is used on CPU.
+_DENSE_KNN_MAX = 64 * 64
+
 # ---------------------------------------------------------------------------------------------
 # neighbourhoods
 # ---------------------------------------------------------------------------------------------
 def knn_indices(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
-    """Indices of the ``k`` nearest ``ref`` points of each query. ``[B,n,3],[B,m,3] -> [B,n,k]``."""
+    """Indices of the ``k`` nearest ``ref`` points of each query. ``[B,n,3],[B,m,3] -> [B,n,k]``.
+
+    On CPU a k-d tree (scipy) per batch element is 2-4x faster than a dense distance matrix and
+    ``topk``; on an accelerator the dense path stays on the device.
+    """
     k = min(k, ref.shape[1])
     with torch.no_grad():
+        if query.device.type == "cpu" and ref.shape[1] * query.shape[1] > _DENSE_KNN_MAX:
+            return knn_indices_kdtree(query, ref, k)
         d = torch.cdist(query, ref)  # [B, n, m]
         return d.topk(k, dim=-1, largest=False, sorted=False).indices
 
 
+def knn_indices_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
+    q = query.detach().cpu().numpy()
+    r = ref.detach().cpu().numpy()
+    out = np.empty(q.shape[:2] + (k,), dtype=np.int64)
+    for b in range(q.shape[0]):
+        idx = cKDTree(r[b]).query(q[b], k)[1]
+        out[b] = idx.reshape(q.shape[1], k)
+    return torch.from_numpy(out)
+
+
 def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """``x [B, m, C]``, ``idx [B, n, k]`` -> ``[B, n, k, C]`` (batched row gather)."""
+    """``x [B, m, C]``, ``idx [B, ...]`` -> ``[B, ..., C]`` (batched row gather, ``index_select``)."""
     B, m, C = x.shape
-    offs = (torch.arange(B, device=x.device) * m).view(B, 1, 1)
-    return x.reshape(B * m, C)[(idx + offs).reshape(-1)].reshape(*idx.shape, C)
+    offs = (torch.arange(B, device=x.device) * m).view((B,) + (1,) * (idx.dim() - 1))
+    return torch.index_select(x.reshape(B * m, C), 0, (idx + offs).reshape(-1)).reshape(*idx.shape, C)
+
+
+def neighbour_max(x: torch.Tensor, idx_kn: torch.Tensor) -> torch.Tensor:
+    """Channel-wise max of ``x [B, m, C]`` over each point's neighbours ``idx_kn [B, k, n]`` -> ``[B, n, C]``.
+
+    The arg-max is found without autograd and the winners are gathered once, so the backward
+    pass is a scatter of ``[B, n, C]`` instead of a mask over ``[B, k, n, C]``.
+    """
+    with torch.no_grad():
+        nb = gather_points(x, idx_kn)  # [B, k, n, C]
+        best = nb.amax(1, keepdim=True)  # reductions over the outer dim vectorise; argmax does not
+        src = torch.where(nb == best, idx_kn[..., None].to(x.dtype), -1.0).amax(1).long()  # [B, n, C]
+    return torch.gather(x, 1, src)
 
 
 @torch.no_grad()
@@ -104,40 +146,144 @@ def level_sizes(n_points: int, levels: int, ratio: float, min_points: int) -> li
 
 
 def stride_index(n_points: int, n_level: int, device) -> torch.Tensor:
+    """Even stride over the input order: ``floor(i * N / n)`` for ``i < n``."""
     return torch.div(torch.arange(n_level, device=device) * n_points, n_level, rounding_mode="floor")
+
+
+def stride_index_np(n_points: int, n_level: int) -> np.ndarray:
+    return (np.arange(n_level, dtype=np.int64) * n_points) // n_level
+
+
+# ---------------------------------------------------------------------------------------------
+# pyramid graphs (depend only on one cloud: computable once per scan, off the training path)
+# ---------------------------------------------------------------------------------------------
+def pyramid_graphs(xyz: np.ndarray, params: NetParams) -> dict[str, list[np.ndarray]]:
+    """Neighbourhood graphs of one cloud ``xyz [N, 3]`` for every pyramid level (numpy, k-d tree).
+
+    ``knn[l]``: ``[k, n_l]`` indices (within level ``l``) of each level-``l`` point's ``knn`` nearest
+    level-``l`` points (itself included); ``up[l]`` (``l >= 1``): ``[n_l]`` index of each level-``l``
+    point's nearest level-``l-1`` point (``up[0]`` is empty). The same as the net computes itself
+    when it is given no graphs; a data loader can compute them once per scan and reuse them.
+    """
+    xyz = np.asarray(xyz, dtype=np.float32)
+    N = len(xyz)
+    sizes = level_sizes(N, params.levels, params.level_ratio, params.min_level_points)
+    knn, up = [], []
+    prev_tree = None
+    for l, n in enumerate(sizes):
+        pts = xyz[stride_index_np(N, n)]
+        tree = cKDTree(pts)
+        k = min(params.knn, n)
+        idx = tree.query(pts, k)[1].reshape(n, k)
+        knn.append(np.ascontiguousarray(idx.T.astype(np.int32)))  # [k, n]
+        up.append(np.zeros(0, np.int32) if prev_tree is None else prev_tree.query(pts, 1)[1].astype(np.int32))
+        prev_tree = tree
+    return {"knn": knn, "up": up}
+
+
+def collate_graphs(graphs: list[dict], device=None) -> dict[str, list[torch.Tensor]]:
+    """Stack per-cloud ``pyramid_graphs`` into batched long tensors (``knn[l] [B,k,n_l]``, ``up[l] [B,n_l]``)."""
+    L = len(graphs[0]["knn"])
+    out = {"knn": [], "up": []}
+    for l in range(L):
+        out["knn"].append(torch.from_numpy(np.stack([g["knn"][l] for g in graphs]).astype(np.int64)).to(device))
+        out["up"].append(torch.from_numpy(np.stack([g["up"][l] for g in graphs]).astype(np.int64)).to(device))
+    return out
+
+
+@torch.no_grad()
+def pyramid_graphs_torch(xyz: torch.Tensor, params: NetParams) -> dict[str, list[torch.Tensor]]:
+    """``pyramid_graphs`` for a batch ``[B, N, 3]`` on its own device."""
+    B, N, _ = xyz.shape
+    sizes = level_sizes(N, params.levels, params.level_ratio, params.min_level_points)
+    out = {"knn": [], "up": []}
+    prev = None
+    for n in sizes:
+        pts = xyz[:, stride_index(N, n, xyz.device)]
+        out["knn"].append(knn_indices(pts, pts, params.knn).transpose(1, 2).contiguous())
+        out["up"].append(
+            torch.zeros(B, 0, dtype=torch.long, device=xyz.device) if prev is None else knn_indices(pts, prev, 1)[..., 0]
+        )
+        prev = pts
+    return out
+
+
+def _cat_graphs(a: dict, b: dict) -> dict:
+    return {key: [torch.cat([x, y]) for x, y in zip(a[key], b[key])] for key in a}
 
 
 # ---------------------------------------------------------------------------------------------
 # layers
 # ---------------------------------------------------------------------------------------------
 class EdgeLayer(nn.Module):
-    """``h_i = MLP(max_j relu(G x_j + P p_j + C x_i - P p_i)) (+ skip)`` over a fixed kNN graph."""
+    """``h_i = MLP(max_j relu(G x_j + P p_j + C x_i - P p_i)) (+ skip)`` over a fixed kNN graph.
+
+    Since ``relu`` is monotone and the centre term does not depend on ``j``,
+    ``max_j relu(G_j + C_i) = relu(max_j G_j + C_i)``: only a channel-wise neighbour max of the
+    per-point ``G`` is needed (``neighbour_max``), never a ``[B, n, k, F]`` activation.
+    """
 
     def __init__(self, in_dim: int, out_dim: int):
         super().__init__()
-        self.nb = nn.Linear(in_dim, out_dim)  # neighbour term G
-        self.ct = nn.Linear(in_dim, out_dim, bias=False)  # centre term C
-        self.pos = nn.Linear(3, out_dim, bias=False)  # relative position P (p_j - p_i)
+        self.nb = nn.Linear(in_dim + 3, out_dim)  # neighbour term G x_j + P p_j
+        self.ct = nn.Linear(in_dim, out_dim, bias=False)  # centre term C x_i (minus P p_i below)
         self.out = nn.Sequential(nn.Linear(out_dim, out_dim), nn.ReLU(), nn.Linear(out_dim, out_dim))
         self.skip = nn.Linear(in_dim, out_dim, bias=False) if in_dim != out_dim else nn.Identity()
 
-    def forward(self, x: torch.Tensor, xyz: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        P = self.pos(xyz)  # [B, n, F]
-        G = self.nb(x) + P
-        C = self.ct(x) - P
-        h = torch.relu(gather_points(G, idx) + C[:, :, None, :]).amax(2)  # [B, n, F]
+    def forward(self, x: torch.Tensor, xyz: torch.Tensor, idx_kn: torch.Tensor) -> torch.Tensor:
+        G = self.nb(torch.cat([x, xyz], dim=-1))  # [B, n, F]
+        C = self.ct(x) - xyz @ self.nb.weight[:, -3:].t()  # relative position p_j - p_i
+        h = torch.relu(neighbour_max(G, idx_kn) + C)  # [B, n, F]
         return torch.relu(self.out(h) + self.skip(x))
 
 
-class LevelEncoder(nn.Module):
+class PointLayer(nn.Module):
+    """Point-wise feature propagation: ``MLP([normal, parent feature, p - parent point])``."""
+
     def __init__(self, feature_dim: int):
         super().__init__()
-        self.e1 = EdgeLayer(3, feature_dim)
-        self.e2 = EdgeLayer(feature_dim, feature_dim)
+        self.mlp = nn.Sequential(nn.Linear(6 + feature_dim, feature_dim), nn.ReLU(), nn.Linear(feature_dim, feature_dim))
 
-    def forward(self, xyz: torch.Tensor, normals: torch.Tensor, k: int) -> torch.Tensor:
-        idx = knn_indices(xyz, xyz, k)
-        return self.e2(self.e1(normals, xyz, idx), xyz, idx)
+    def forward(self, x: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.mlp(torch.cat([x, offset], -1)))
+
+
+class PyramidEncoder(nn.Module):
+    """Features at every level, coarse -> fine.
+
+    The coarsest level runs ``coarse_layers`` edge layers on its (sparse, wide) kNN graph. Each
+    finer level starts from the feature of its nearest coarser point (feature propagation); the
+    next ``edge_levels - 1`` levels add one edge layer on their own kNN graph, the remaining
+    (densest, most expensive) levels only a point-wise layer.
+    """
+
+    def __init__(self, levels: int, feature_dim: int, coarse_layers: int, edge_levels: int):
+        super().__init__()
+        dims = [3] + [feature_dim] * coarse_layers
+        self.coarse = nn.ModuleList([EdgeLayer(dims[i], dims[i + 1]) for i in range(coarse_layers)])
+        self.edge_levels = edge_levels
+        self.fine = nn.ModuleList(
+            [EdgeLayer(3 + feature_dim, feature_dim) if l < edge_levels else PointLayer(feature_dim) for l in range(1, levels)]
+        )
+
+    def forward(self, xyz_levels, normal_levels, graphs) -> list[torch.Tensor]:
+        feats = []
+        f = normal_levels[0]
+        for layer in self.coarse:
+            f = layer(f, xyz_levels[0], graphs["knn"][0])
+        feats.append(f)
+        for l in range(1, len(xyz_levels)):
+            up = graphs["up"][l]  # [B, n_l] nearest level-(l-1) point
+            parent = torch.gather(f, 1, up[..., None].expand(-1, -1, f.shape[-1]))  # [B, n_l, F]
+            x = torch.cat([normal_levels[l], parent], -1)
+            layer = self.fine[l - 1]
+            if isinstance(layer, EdgeLayer):
+                f = layer(x, xyz_levels[l], graphs["knn"][l])
+            else:
+                parent_xyz = torch.gather(xyz_levels[l - 1], 1, up[..., None].expand(-1, -1, 3))
+                f = layer(x, xyz_levels[l] - parent_xyz)
+            feats.append(f)
+        return feats
 
 
 class Correspondence(nn.Module):
@@ -149,45 +295,45 @@ class Correspondence(nn.Module):
         super().__init__()
         self.q = nn.Linear(feature_dim, feature_dim, bias=False)
         self.k = nn.Linear(feature_dim, feature_dim, bias=False)
-        self.geo = nn.Sequential(nn.Linear(self.GEO, 16), nn.ReLU(), nn.Linear(16, 1))
+        self.geo = nn.Sequential(nn.Linear(self.GEO, 8), nn.ReLU(), nn.Linear(8, 1))
         self.log_sigma = nn.Parameter(torch.tensor(math.log(sigma_m)))
-        self.weight_mlp = nn.Sequential(nn.Linear(2 * feature_dim + 3, feature_dim), nn.ReLU(), nn.Linear(feature_dim, 1))
+        self.weight_mlp = nn.Sequential(nn.Linear(feature_dim + 5, feature_dim), nn.ReLU(), nn.Linear(feature_dim, 1))
         self.scale = 1.0 / math.sqrt(feature_dim)
 
     def forward(self, p_src, n_src, f_src, p_tgt, n_tgt, f_tgt, k: int):
-        """``p_src`` is the source warped by the current pose; ``n_src`` rotated likewise."""
-        idx = knn_indices(p_src, p_tgt, k)  # [B, n, k]
-        q_nb = gather_points(p_tgt, idx)  # [B, n, k, 3]
-        n_nb = gather_points(n_tgt, idx)
-        key = gather_points(self.k(f_tgt), idx)  # [B, n, k, F]
-        d = q_nb - p_src[:, :, None, :]  # flow candidates
-        dist2 = (d * d).sum(-1)  # [B, n, k]
+        """``p_src`` is the source warped by the current pose; ``n_src`` rotated likewise.
+
+        Layout ``[B, k, n, C]`` (neighbours outermost): reductions over ``k`` are contiguous.
+        """
+        idx = knn_indices(p_src, p_tgt, k).transpose(1, 2).contiguous()  # [B, k, n]
+        with torch.no_grad():  # target points and normals are inputs: no gradient to route
+            nb = gather_points(torch.cat([p_tgt, n_tgt], dim=-1), idx)  # [B, k, n, 6]
+        q_nb, n_nb = nb[..., :3], nb[..., 3:]
+        d = q_nb - p_src[:, None]  # flow candidates [B, k, n, 3]
+        dist2 = (d * d).sum(-1)  # [B, k, n]
         geo = torch.cat(
             [
                 d,
                 torch.sqrt(dist2 + 1e-9)[..., None],
-                (n_nb * n_src[:, :, None, :]).sum(-1, keepdim=True),
+                (n_nb * n_src[:, None]).sum(-1, keepdim=True),
                 (n_nb * d).sum(-1, keepdim=True),
             ],
             dim=-1,
         )
         sigma2 = torch.exp(2.0 * self.log_sigma)
-        logits = (
-            (self.q(f_src)[:, :, None, :] * key).sum(-1) * self.scale  # feature similarity
-            + self.geo(geo)[..., 0]
-            - dist2 / (2.0 * sigma2)  # geometric prior
-        )
-        a = torch.softmax(logits, dim=-1)  # [B, n, k]
-        q_hat = (a[..., None] * q_nb).sum(2)  # soft target point [B, n, 3]
-        n_hat = (a[..., None] * n_nb).sum(2)
+        # Feature similarity at the neighbours (a dense [n, m] matmul is slower on CPU, both ways).
+        key = gather_points(self.k(f_tgt), idx)  # [B, k, n, F]
+        sim = (key * (self.q(f_src) * self.scale)[:, None]).sum(-1)  # [B, k, n]
+        logits = sim + self.geo(geo)[..., 0] - dist2 / (2.0 * sigma2)  # cost volume
+        a = torch.softmax(logits, dim=1)  # [B, k, n]
+        q_hat = (a[..., None] * q_nb).sum(1)  # soft target point [B, n, 3]
+        n_hat = (a[..., None] * n_nb).sum(1)
         n_hat = n_hat / (n_hat.norm(dim=-1, keepdim=True) + 1e-6)
-        ctx = (a[..., None] * key).sum(2)  # [B, n, F]
         plane = ((q_hat - p_src) * n_hat).sum(-1, keepdim=True).abs()
-        w = torch.sigmoid(
-            self.weight_mlp(
-                torch.cat([f_src, ctx, plane, a.amax(-1, keepdim=True), (n_src * n_hat).sum(-1, keepdim=True)], dim=-1)
-            )
-        )[..., 0]  # [B, n]
+        flow = (q_hat - p_src).norm(dim=-1, keepdim=True)
+        entropy = -(a * torch.log(a + 1e-9)).sum(1)[..., None]
+        w_in = torch.cat([f_src, plane, flow, a.amax(1)[..., None], entropy, (n_src * n_hat).sum(-1, keepdim=True)], -1)
+        w = torch.sigmoid(self.weight_mlp(w_in))[..., 0]  # [B, n] uncertainty x rigidity weight
         return q_hat, n_hat, w
 
 
@@ -195,40 +341,17 @@ class Correspondence(nn.Module):
 # the network
 # ---------------------------------------------------------------------------------------------
 class OdometryNet(nn.Module):
-    def __init__(
-        self,
-        levels: int = 3,
-        feature_dim: int = 16,
-        knn: int = 8,
-        corr_knn: int = 8,
-        level_ratio: float = 0.5,
-        min_level_points: int = 32,
-        damping: float = 1e-3,
-        solver_iterations: int = 1,
-        normal_knn: int = 12,
-        sigma_coarse_m: float = 2.0,
-        sigma_fine_m: float = 0.5,
-    ):
+    def __init__(self, **kwargs):
         super().__init__()
-        self.params = NetParams(
-            levels=levels,
-            feature_dim=feature_dim,
-            knn=knn,
-            corr_knn=corr_knn,
-            level_ratio=level_ratio,
-            min_level_points=min_level_points,
-            damping=damping,
-            solver_iterations=solver_iterations,
-            normal_knn=normal_knn,
-            sigma_coarse_m=sigma_coarse_m,
-            sigma_fine_m=sigma_fine_m,
-        )
-        self.encoders = nn.ModuleList([LevelEncoder(feature_dim) for _ in range(levels)])
-        sig = [
-            sigma_coarse_m * (sigma_fine_m / sigma_coarse_m) ** (l / max(1, levels - 1)) if levels > 1 else sigma_fine_m
-            for l in range(levels)
-        ]
-        self.corr = nn.ModuleList([Correspondence(feature_dim, s) for s in sig])
+        self.params = p = NetParams(**kwargs)
+        self.encoder = PyramidEncoder(p.levels, p.feature_dim, p.coarse_layers, p.edge_levels)
+        L = p.levels
+        sig = [p.sigma_coarse_m * (p.sigma_fine_m / p.sigma_coarse_m) ** (l / max(1, L - 1)) for l in range(L)]
+        sig += [p.sigma_fine_m] * p.refine_steps
+        self.corr = nn.ModuleList([Correspondence(p.feature_dim, s) for s in sig])
+
+    def config(self) -> dict:
+        return asdict(self.params)
 
     def forward(
         self,
@@ -236,7 +359,15 @@ class OdometryNet(nn.Module):
         tgt_xyz: torch.Tensor,
         src_normals: torch.Tensor | None = None,
         tgt_normals: torch.Tensor | None = None,
+        src_graphs: dict | None = None,
+        tgt_graphs: dict | None = None,
     ) -> dict:
+        """``src`` = later frame j, ``tgt`` = earlier frame i (``[B, N, 3]`` or ``[N, 3]``).
+
+        ``out["T"] [B, 4, 4] float64`` = ``T_tgt_src``; ``out["levels"]`` the cumulative pose after each
+        level (coarse -> fine, last = ``T``); ``weights``/``src_levels`` per level for the loss.
+        Graphs (``pyramid_graphs`` + ``collate_graphs``) are optional; without them they are built here.
+        """
         p = self.params
         if src_xyz.dim() == 2:
             src_xyz, tgt_xyz = src_xyz[None], tgt_xyz[None]
@@ -244,47 +375,49 @@ class OdometryNet(nn.Module):
             tgt_normals = None if tgt_normals is None else tgt_normals[None]
         src_xyz = src_xyz.float()
         tgt_xyz = tgt_xyz.float()
-        if src_normals is None:
-            src_normals = estimate_normals(src_xyz, p.normal_knn)
-        if tgt_normals is None:
-            tgt_normals = estimate_normals(tgt_xyz, p.normal_knn)
-        src_normals = src_normals.float()
-        tgt_normals = tgt_normals.float()
+        src_normals = estimate_normals(src_xyz, p.normal_knn) if src_normals is None else src_normals.float()
+        tgt_normals = estimate_normals(tgt_xyz, p.normal_knn) if tgt_normals is None else tgt_normals.float()
         B, N, _ = src_xyz.shape
         M = tgt_xyz.shape[1]
         dev = src_xyz.device
 
-        # 1. point pyramid (coarse -> fine), 2. features for source and target in one batch
-        sizes_src = level_sizes(N, p.levels, p.level_ratio, p.min_level_points)
-        sizes_tgt = level_sizes(M, p.levels, p.level_ratio, p.min_level_points)
+        # 1. point pyramid (coarse -> fine, strided), 2. features of source and target
+        i_s = [stride_index(N, n, dev) for n in level_sizes(N, p.levels, p.level_ratio, p.min_level_points)]
+        i_t = [stride_index(M, n, dev) for n in level_sizes(M, p.levels, p.level_ratio, p.min_level_points)]
+        ps = [src_xyz[:, i] for i in i_s]
+        ns = [src_normals[:, i] for i in i_s]
+        pt = [tgt_xyz[:, i] for i in i_t]
+        nt = [tgt_normals[:, i] for i in i_t]
+        src_graphs = pyramid_graphs_torch(src_xyz, p) if src_graphs is None else src_graphs
+        tgt_graphs = pyramid_graphs_torch(tgt_xyz, p) if tgt_graphs is None else tgt_graphs
+        if N == M:  # one encoder pass over source and target together
+            f = self.encoder(
+                [torch.cat(x) for x in zip(ps, pt)], [torch.cat(x) for x in zip(ns, nt)], _cat_graphs(src_graphs, tgt_graphs)
+            )
+            fs, ft = [x[:B] for x in f], [x[B:] for x in f]
+        else:
+            fs, ft = self.encoder(ps, ns, src_graphs), self.encoder(pt, nt, tgt_graphs)
+
         T = identity(B, device=dev)  # T_tgt_src so far, float64
-        levels, weights, src_levels = [], [], []
-        for l in range(p.levels):
-            i_s = stride_index(N, sizes_src[l], dev)
-            i_t = stride_index(M, sizes_tgt[l], dev)
-            ps, ns = src_xyz[:, i_s], src_normals[:, i_s]
-            pt, nt = tgt_xyz[:, i_t], tgt_normals[:, i_t]
-            if sizes_src[l] == sizes_tgt[l]:
-                f = self.encoders[l](torch.cat([ps, pt]), torch.cat([ns, nt]), p.knn)
-                fs, ft = f[:B], f[B:]
-            else:
-                fs = self.encoders[l](ps, ns, p.knn)
-                ft = self.encoders[l](pt, nt, p.knn)
-            # 3.-4. warp the source by the pose so far, soft correspondences and weights
-            ps_w = transform(T, ps)
-            ns_w = rotate(T, ns)
-            q_hat, n_hat, w = self.corr[l](ps_w, ns_w, fs, pt, nt, ft, p.corr_knn)
-            # 5. weighted point-to-plane solve, compose coarse to fine
+        levels, weights = [], []
+        src_used = []
+        for step in range(p.levels + p.refine_steps):
+            l = min(step, p.levels - 1)  # refinement steps repeat the finest level
+            # 3.-4. warp the source by the pose so far; soft correspondences and weights
+            ps_w = transform(T, ps[l])
+            ns_w = rotate(T, ns[l])
+            q_hat, n_hat, w = self.corr[step](ps_w, ns_w, fs[l], pt[l], nt[l], ft[l], p.corr_knn)
+            # 5. weighted point-to-plane solve; compose coarse to fine: T_l = dT_l @ T_{l-1}
             dT = solve_point_to_plane(ps_w, q_hat, n_hat, w, p.damping, p.solver_iterations)
             T = dT @ T
             levels.append(T)
             weights.append(w)
-            src_levels.append(ps)
+            src_used.append(ps[l])
         return {
             "T": T,
             "levels": levels,
             "weights": weights,
-            "src_levels": src_levels,
+            "src_levels": src_used,
             "src_normals": src_normals,
             "tgt_normals": tgt_normals,
         }

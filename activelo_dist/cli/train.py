@@ -1,0 +1,58 @@
+"""`activelo train`: train the odometry net on selected sequences with Ray Train."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from activelo_dist.cli.common import ConfigOpt, SetOpt, load
+
+
+def register(app: typer.Typer, data_app: typer.Typer) -> None:
+    @app.command("train")
+    def train(
+        catalog: Path = typer.Option(None, "--catalog", help="catalog.parquet (default: data.catalog)."),
+        sequences: str = typer.Option("", "--sequences", "-s",
+                                      help="Comma-separated sequence ids (default: every pool sequence)."),
+        epochs: int = typer.Option(..., "--epochs", "-e", help="Epochs to train (added to --init's global epoch)."),
+        init: Path = typer.Option(None, "--init", help="Checkpoint to continue (weights, optimizer, global epoch)."),
+        name: str = typer.Option("", "--name", help="Ray Train run name; the same name resumes that run "
+                                                    "(default: train-<sequences hash>-e<target epoch>)."),
+        config: list[Path] = ConfigOpt,
+        set_: list[str] = SetOpt,
+    ) -> None:
+        """Train (DDP over train.num_workers) and print the checkpoint directory it wrote."""
+        import hashlib
+        import json
+
+        import pyarrow.compute as pc
+
+        from activelo_dist.data.catalog import read_catalog
+        from activelo_dist.errors import ConfigError
+        from activelo_dist.model.infer import read_checkpoint
+        from activelo_dist.pipeline.train import train_model
+
+        cfg = load(config, set_)
+        catalog_path = Path(catalog) if catalog else cfg.catalog_path()
+        if sequences.strip():
+            ids = [s.strip() for s in sequences.split(",") if s.strip()]
+        else:
+            table = read_catalog(catalog_path)
+            ids = table.filter(pc.equal(table.column("split"), "pool")).column("sequence_id").to_pylist()
+        if not ids:
+            raise ConfigError(f"{catalog_path}: no sequences to train on (--sequences empty and no pool rows)")
+        if epochs < 1:
+            raise ConfigError(f"--epochs must be >= 1, got {epochs}")
+        if not name:
+            start = int(read_checkpoint(init).get("global_epoch", 0)) if init else 0
+            h = hashlib.sha1(json.dumps([sorted(ids), str(init or "")]).encode()).hexdigest()[:8]
+            name = f"train-{h}-e{start + epochs}"
+        res = train_model(cfg, catalog_path, ids, epochs, str(init) if init else None, run_name=name)
+        last = res["history"][-1] if res["history"] else {}
+        extra = "".join(f", {k} {last[k]:.3f}" for k in ("t_err_m", "r_err_deg") if k in last)
+        typer.echo(
+            f"trained {len(ids)} sequences ({res['pairs']} pairs) to global epoch {res['global_epoch']} "
+            f"in {res['wall_s']:.1f} s: loss {res['loss']:.4f}{extra}"
+        )
+        typer.echo(res["checkpoint"])

@@ -1,0 +1,265 @@
+"""Point-cloud preprocessing of one LiDAR scan, and the on-disk cache of its result.
+
+Per scan, in order (each a function below):
+
+1. ``crop_range``      keep points with ``min_range_m <= |p| <= max_range_m``
+2. ``drop_ground``     optionally drop points below ``ground_height_m`` (z, sensor frame)
+3. ``voxel_downsample`` open3d voxel grid (one averaged point per ``voxel_size_m`` cell)
+4. ``sample_fixed``    exactly ``n_points`` points, drawn without replacement in a random order from a
+                       generator seeded by ``(seed, sequence, frame)`` (padded by repetition when the
+                       scan has fewer). The random order matters: the net's pyramid takes even strides
+                       of it, which are then random subsets at no cost.
+5. ``estimate_normals`` PCA normals of the sampled points from their neighbourhood in the whole voxel
+                       cloud (hybrid kNN/radius search as open3d's), oriented towards the sensor (origin)
+
+``preprocess_scan`` returns ``{"xyz": [N, 3] float32, "normals": [N, 3] float32}``. ``ScanCache`` stores it
+under ``<cache_root>/<params hash>/<root tag>/<sequence_id>/<frame:06d>.npz`` (written atomically;
+the scan file's size and mtime are kept and checked, so a rewritten scan is recomputed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import uuid
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from activelo_dist.data.kitti import read_scan
+from activelo_dist.errors import DataError, StorageError
+
+logger = logging.getLogger(__name__)
+
+# Bump when the algorithm changes in a way the parameters do not capture (invalidates caches).
+PREPROCESS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PreprocessParams:
+    min_range_m: float = 1.0
+    max_range_m: float = 60.0
+    remove_ground: bool = False
+    ground_height_m: float = -1.5
+    voxel_size_m: float = 0.3
+    normal_radius_m: float = 1.0
+    normal_max_nn: int = 30
+    n_points: int = 512
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PreprocessParams:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def key(self) -> str:
+        """Stable short hash of the parameters (and the algorithm version)."""
+        blob = json.dumps({"v": PREPROCESS_VERSION, **self.to_dict()}, sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+
+def preprocess_params(pre_cfg) -> PreprocessParams:
+    """Factory: the ``preprocessing`` config section -> plain ``PreprocessParams``."""
+    return PreprocessParams.from_dict(pre_cfg.model_dump())
+
+
+def frame_seed(seed: int, sequence_id: str, frame: int) -> int:
+    """Deterministic per-scan seed (independent of Python's hash randomisation)."""
+    h = hashlib.sha1(f"{int(seed)}/{sequence_id}/{int(frame)}".encode()).digest()
+    return int.from_bytes(h[:8], "little")
+
+
+# ---------------------------------------------------------------------------------------------
+# steps
+# ---------------------------------------------------------------------------------------------
+def crop_range(xyz: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
+    r = np.linalg.norm(xyz, axis=1)
+    return xyz[(r >= min_range_m) & (r <= max_range_m)]
+
+
+def drop_ground(xyz: np.ndarray, ground_height_m: float) -> np.ndarray:
+    return xyz[xyz[:, 2] > ground_height_m]
+
+
+def voxel_downsample(xyz: np.ndarray, voxel_size_m: float) -> np.ndarray:
+    """open3d voxel grid: the mean of the points in each ``voxel_size_m`` cell. ``[M, 3] -> [M', 3]``."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+    return np.asarray(pcd.voxel_down_sample(voxel_size_m).points)
+
+
+def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
+    """PCA normals at ``query [n, 3]`` from the neighbourhood in ``cloud [M, 3]`` (the ``max_nn``
+    nearest points within ``radius_m``, as open3d's ``KDTreeSearchParamHybrid``), oriented towards
+    the sensor at the origin. ``-> [n, 3]``.
+
+    Only the sampled points need normals, so this runs on ``n_points`` queries instead of the whole
+    voxel cloud (~10x faster than open3d's all-points estimate on a KITTI scan, same normals).
+    """
+    from scipy.spatial import cKDTree
+
+    k = min(int(max_nn), len(cloud))
+    dist, idx = cKDTree(cloud).query(query, k, distance_upper_bound=radius_m)
+    dist = dist.reshape(len(query), k)
+    idx = idx.reshape(len(query), k)
+    valid = np.isfinite(dist)  # missing neighbours come back as inf / index len(cloud)
+    nb = cloud[np.where(valid, idx, 0)]  # [n, k, 3]
+    w = valid[..., None].astype(np.float64)
+    cnt = np.maximum(w.sum(1), 1.0)  # [n, 1]
+    mean = (nb * w).sum(1) / cnt
+    c = (nb - mean[:, None]) * w
+    cov = np.einsum("nki,nkj->nij", c, c) / cnt[..., None]
+    _, evecs = np.linalg.eigh(cov)
+    n = evecs[:, :, 0]  # eigenvector of the smallest eigenvalue
+    n = np.where(((n * query).sum(1) > 0)[:, None], -n, n)  # towards the origin: n . (0 - p) > 0
+    # Fewer than 3 neighbours: no plane; use the viewing direction instead.
+    bad = valid.sum(1) < 3
+    if bad.any():
+        v = -query[bad]
+        n[bad] = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+    return n
+
+
+def sample_fixed(n_available: int, n_points: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of exactly ``n_points`` points in random order; repeats only when too few exist."""
+    if n_available >= n_points:
+        return rng.choice(n_available, n_points, replace=False)
+    idx = np.concatenate([np.arange(n_available), rng.choice(n_available, n_points - n_available, replace=True)])
+    return rng.permutation(idx)
+
+
+def preprocess_scan(
+    points: np.ndarray,
+    min_range_m: float = 1.0,
+    max_range_m: float = 60.0,
+    remove_ground: bool = False,
+    ground_height_m: float = -1.5,
+    voxel_size_m: float = 0.3,
+    normal_radius_m: float = 1.0,
+    normal_max_nn: int = 30,
+    n_points: int = 512,
+    seed: int = 0,
+) -> dict:
+    """One scan ``[M, >=3]`` -> ``{"xyz": [n_points, 3] float32, "normals": [n_points, 3] float32}``."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise DataError(f"scan: expected an [M, >=3] point array, got shape {pts.shape}")
+    xyz = pts[:, :3].astype(np.float64)
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    xyz = crop_range(xyz, min_range_m, max_range_m)
+    if remove_ground:
+        xyz = drop_ground(xyz, ground_height_m)
+    if len(xyz) < 3:
+        raise DataError(
+            f"scan: {len(xyz)} points left after the range crop [{min_range_m}, {max_range_m}] m"
+            f"{' and ground removal' if remove_ground else ''} (of {len(pts)}); need at least 3"
+        )
+    cloud = voxel_downsample(xyz, voxel_size_m)  # [M, 3]
+    sel = cloud[sample_fixed(len(cloud), int(n_points), np.random.default_rng(seed))]
+    normals = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn)
+    return {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32)}
+
+
+# ---------------------------------------------------------------------------------------------
+# cache
+# ---------------------------------------------------------------------------------------------
+def scan_file(root: str | Path, sequence_id: str, frame: int) -> Path:
+    return Path(root) / "sequences" / str(sequence_id) / "velodyne" / f"{int(frame):06d}.bin"
+
+
+def _root_tag(root: str | Path) -> str:
+    return hashlib.sha1(str(Path(root).expanduser().resolve()).encode()).hexdigest()[:8]
+
+
+class ScanCache:
+    """Preprocessed scans on disk, keyed by (parameters, dataset root, sequence, frame).
+
+    ``cache_root=None`` computes every time and stores nothing (``preprocessing.cache: false``).
+    Safe for many processes at once: files are written to a unique temporary name and renamed.
+    """
+
+    def __init__(self, cache_root: str | Path | None, params: PreprocessParams, point_columns: int = 4):
+        self.params = params
+        self.point_columns = int(point_columns)
+        self.dir = None if cache_root is None else Path(cache_root) / params.key()
+        if self.dir is not None:
+            try:
+                self.dir.mkdir(parents=True, exist_ok=True)
+                meta = self.dir / "params.json"
+                if not meta.exists():
+                    _atomic_write_bytes(meta, json.dumps(params.to_dict(), indent=1).encode())
+            except OSError as exc:
+                raise StorageError(f"{self.dir}: cannot create the preprocessing cache ({exc})") from None
+
+    def __repr__(self) -> str:
+        return f"ScanCache({str(self.dir)!r}, key={self.params.key()})"
+
+    def __reduce__(self):  # picklable into Ray tasks/actors
+        return (_rebuild_cache, (None if self.dir is None else str(self.dir.parent), self.params.to_dict(), self.point_columns))
+
+    def path(self, root: str | Path, sequence_id: str, frame: int) -> Path | None:
+        if self.dir is None:
+            return None
+        return self.dir / _root_tag(root) / str(sequence_id) / f"{int(frame):06d}.npz"
+
+    def compute(self, root: str | Path, sequence_id: str, frame: int) -> dict:
+        src = scan_file(root, sequence_id, frame)
+        pts = read_scan(src, self.point_columns)
+        try:
+            return preprocess_scan(pts, **{**self.params.to_dict(), "seed": frame_seed(self.params.seed, sequence_id, frame)})
+        except DataError as exc:
+            raise DataError(f"{src} (sequence {sequence_id}, frame {frame}): {exc}") from None
+
+    def get(self, root: str | Path, sequence_id: str, frame: int) -> dict:
+        """The preprocessed scan; computed and stored on a miss (or when the scan file changed)."""
+        path = self.path(root, sequence_id, frame)
+        src = scan_file(root, sequence_id, frame)
+        try:
+            st = src.stat()
+        except FileNotFoundError:
+            raise DataError(f"{src}: scan file not found (sequence {sequence_id}, frame {frame})") from None
+        stamp = np.array([st.st_size, st.st_mtime_ns], dtype=np.int64)
+        if path is not None and path.exists():
+            try:
+                with np.load(path) as z:
+                    if np.array_equal(z["stamp"], stamp) and z["xyz"].shape == (self.params.n_points, 3):
+                        return {"xyz": z["xyz"], "normals": z["normals"]}
+            except (OSError, ValueError, KeyError) as exc:
+                logger.warning("%s: unreadable cache entry, recomputing (%s)", path, exc)
+        out = self.compute(root, sequence_id, frame)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _atomic_write_npz(path, xyz=out["xyz"], normals=out["normals"], stamp=stamp)
+        return out
+
+    def has(self, root: str | Path, sequence_id: str, frame: int) -> bool:
+        path = self.path(root, sequence_id, frame)
+        return path is not None and path.exists()
+
+
+def _rebuild_cache(cache_root, params: dict, point_columns: int) -> ScanCache:
+    return ScanCache(cache_root, PreprocessParams.from_dict(params), point_columns)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _atomic_write_npz(path: Path, **arrays) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise StorageError(f"{path}: cannot write the preprocessed scan ({exc})") from None

@@ -1,0 +1,138 @@
+"""Inference API used by evaluation, the baselines and the AIS scorer.
+
+- ``load_checkpoint(path) -> (model, meta)``: a checkpoint directory (or its ``model.pt``), on CPU, eval mode.
+- ``predict_pair(model, src, tgt)`` / ``predict_pairs(model, src[B,N,3], tgt[B,N,3])``: ``T_tgt_src``
+  (src = later frame j, tgt = earlier frame i), numpy float64.
+- ``predict_sequence(model, meta, root, sequence_id, cache)``: ``T_world_lidar`` of the scans present,
+  integrated from consecutive predictions (``T_world_j = T_world_i @ T_i_j``).
+- ``write_kitti_poses(path, T_world_lidar, Tr)``: the KITTI pose file in the ground truth's
+  camera-0 convention (re-exported from ``data.kitti``; the devkit and evo read it).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from activelo_dist.core.se3 import integrate_relative
+from activelo_dist.data.kitti import KittiSequence, write_kitti_poses  # noqa: F401  (re-export)
+from activelo_dist.data.preprocess import PreprocessParams, ScanCache
+from activelo_dist.errors import DataError, StorageError
+from activelo_dist.model.net import OdometryNet
+
+logger = logging.getLogger(__name__)
+
+CHECKPOINT_FILE = "model.pt"
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    p = Path(path)
+    return p / CHECKPOINT_FILE if p.is_dir() else p
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """The raw checkpoint dict (``model_state``, ``model_config``, ``preprocess``, ``optimizer_state``, ``global_epoch``, …)."""
+    f = checkpoint_file(path)
+    if not f.is_file():
+        raise StorageError(f"{f}: checkpoint not found (expected a directory with {CHECKPOINT_FILE} or the file itself)")
+    try:
+        ckpt = torch.load(f, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise StorageError(f"{f}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None
+    for key in ("model_state", "model_config"):
+        if key not in ckpt:
+            raise StorageError(f"{f}: not an activelo checkpoint (no '{key}'; keys {sorted(ckpt)[:8]})")
+    return ckpt
+
+
+def load_checkpoint(path: str | Path) -> tuple[OdometryNet, dict]:
+    """``(model in eval mode on CPU, meta)``; meta holds everything but the weights and optimizer."""
+    ckpt = read_checkpoint(path)
+    model = OdometryNet(**ckpt["model_config"])
+    model.load_state_dict(ckpt["model_state"])
+    model.eval()
+    meta = {k: v for k, v in ckpt.items() if k not in ("model_state", "optimizer_state")}
+    meta["path"] = str(checkpoint_file(path))
+    meta.setdefault("preprocess", {})
+    return model, meta
+
+
+def _device(model: torch.nn.Module) -> torch.device:
+    return next(model.parameters()).device
+
+
+@torch.no_grad()
+def predict_pairs(
+    model: OdometryNet,
+    src_batch: np.ndarray,
+    tgt_batch: np.ndarray,
+    src_normals: np.ndarray | None = None,
+    tgt_normals: np.ndarray | None = None,
+) -> np.ndarray:
+    """``T_tgt_src [B, 4, 4] float64`` for ``src_batch, tgt_batch [B, N, 3]`` (normals optional: PCA inside)."""
+    dev = _device(model)
+
+    def t(x):
+        return None if x is None else torch.as_tensor(np.asarray(x, dtype=np.float32), device=dev)
+
+    was_training = model.training
+    model.eval()
+    out = model(t(src_batch), t(tgt_batch), t(src_normals), t(tgt_normals))
+    model.train(was_training)
+    return out["T"].double().cpu().numpy()
+
+
+def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_normals=None, tgt_normals=None) -> np.ndarray:
+    """``T_tgt_src (4, 4)`` of one pair ``src, tgt [N, 3]``."""
+    return predict_pairs(
+        model,
+        np.asarray(src)[None, :, :3],
+        np.asarray(tgt)[None, :, :3],
+        None if src_normals is None else np.asarray(src_normals)[None],
+        None if tgt_normals is None else np.asarray(tgt_normals)[None],
+    )[0]
+
+
+def predict_sequence(
+    model: OdometryNet,
+    meta: dict,
+    root: str | Path,
+    sequence_id: str,
+    cache: ScanCache | None = None,
+    batch_size: int = 8,
+    point_columns: int = 4,
+    T_world_first: np.ndarray | None = None,
+) -> np.ndarray:
+    """``T_world_lidar [n_scans, 4, 4]`` of the scans present (in ``scan_frames`` order).
+
+    Consecutive present scans form the pairs; the first pose is the identity or ``T_world_first``.
+    Without a cache the scans are preprocessed in memory with the checkpoint's parameters.
+    """
+    seq = KittiSequence(root, sequence_id, point_columns)
+    frames = [int(f) for f in seq.scan_frames]
+    if not frames:
+        raise DataError(f"{seq.velodyne_dir}: no scans for sequence {sequence_id}")
+    if cache is None:
+        cache = ScanCache(None, PreprocessParams.from_dict(meta.get("preprocess", {})), point_columns)
+    elif meta.get("preprocess") and cache.params != PreprocessParams.from_dict(meta["preprocess"]):
+        logger.warning("sequence %s: cache parameters differ from the checkpoint's preprocessing", sequence_id)
+    rel = []
+    prev = cache.get(root, sequence_id, frames[0])
+    for s in range(1, len(frames), batch_size):
+        chunk = [cache.get(root, sequence_id, f) for f in frames[s : s + batch_size]]
+        tgts = [prev] + chunk[:-1]
+        rel.append(
+            predict_pairs(
+                model,
+                np.stack([c["xyz"] for c in chunk]),
+                np.stack([c["xyz"] for c in tgts]),
+                np.stack([c["normals"] for c in chunk]),
+                np.stack([c["normals"] for c in tgts]),
+            )
+        )
+        prev = chunk[-1]
+    T_rel = np.concatenate(rel) if rel else np.zeros((0, 4, 4))
+    return integrate_relative(T_rel, T_world_first)

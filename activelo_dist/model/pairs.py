@@ -1,0 +1,142 @@
+"""Training pairs of frames and the batch loader that turns them into tensors.
+
+A pair row (the unit Ray Data moves around) is plain data::
+
+    {"root": str, "sequence_id": str, "frame_src": j, "frame_tgt": i, "T_gt": [16 floats]}
+
+with ``j`` the later frame (``i + 1``), ``i`` the earlier one and ``T_gt`` the ground-truth
+``T_i_j = inv(T_world_i) @ T_world_j`` (row-major 4x4; NaN when the sequence has no poses). The
+loss never uses ``T_gt`` unless ``train.supervised_weight > 0``; it is logged as a pose error.
+
+``PairLoader`` reads preprocessed scans through ``ScanCache``, adds the net's pyramid graphs
+(``net.pyramid_graphs``) and keeps both in an LRU memory cache across epochs, so from the second
+epoch on a batch costs only a dictionary lookup and a stack.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from activelo_dist.core.se3 import se3_inverse
+from activelo_dist.data.catalog import read_catalog
+from activelo_dist.data.kitti import KittiSequence
+from activelo_dist.data.preprocess import ScanCache
+from activelo_dist.errors import DataError
+from activelo_dist.model.net import NetParams, collate_graphs, pyramid_graphs
+
+logger = logging.getLogger(__name__)
+
+PAIR_COLUMNS = ("root", "sequence_id", "frame_src", "frame_tgt", "T_gt")
+
+
+def sequence_pairs(
+    root: str, sequence_id: str, stride: int = 1, max_pairs: int = 0, point_columns: int = 4
+) -> list[dict]:
+    """Consecutive frame pairs ``(i, i+1)`` whose two scans exist, every ``stride``-th, at most
+    ``max_pairs`` (evenly spaced; 0 = all)."""
+    seq = KittiSequence(root, sequence_id, point_columns)
+    pairs = seq.consecutive_scan_pairs(1)[:: max(1, int(stride))]
+    if max_pairs and len(pairs) > max_pairs:
+        keep = np.unique(np.linspace(0, len(pairs) - 1, int(max_pairs)).round().astype(int))
+        pairs = [pairs[k] for k in keep]
+    try:
+        poses = seq.poses  # [N, 4, 4] T_world_lidar
+    except DataError as exc:
+        logger.warning("sequence %s: no ground-truth poses (%s); pose errors will not be logged", sequence_id, exc)
+        poses = None
+    rows = []
+    for i, j in pairs:
+        if poses is not None and j < len(poses):
+            T = (se3_inverse(poses[i]) @ poses[j]).reshape(-1)  # T_i_j
+        else:
+            T = np.full(16, np.nan)
+        rows.append({"root": str(root), "sequence_id": str(sequence_id), "frame_src": int(j), "frame_tgt": int(i), "T_gt": T.tolist()})
+    return rows
+
+
+def catalog_rows(catalog: str | pa.Table, sequence_ids: list[str] | None) -> list[dict]:
+    """Catalog rows (dicts) of ``sequence_ids`` in the given order (all rows when ``None``)."""
+    table = read_catalog(catalog) if not isinstance(catalog, pa.Table) else catalog
+    rows = table.select(["sequence_id", "root"]).to_pylist()
+    if sequence_ids is None:
+        return rows
+    by_id = {r["sequence_id"]: r for r in rows}
+    missing = [s for s in sequence_ids if s not in by_id]
+    if missing:
+        src = catalog if not isinstance(catalog, pa.Table) else "catalog"
+        raise DataError(f"{src}: sequence ids {missing[:10]} not in the catalog ({len(rows)} sequences)")
+    return [by_id[s] for s in sequence_ids]
+
+
+def training_pairs(
+    catalog: str | pa.Table, sequence_ids: list[str] | None, stride: int = 1, max_pairs: int = 0, point_columns: int = 4
+) -> list[dict]:
+    """All pair rows of the selected sequences (driver side; O(selected pairs) small dicts)."""
+    out: list[dict] = []
+    for r in catalog_rows(catalog, sequence_ids):
+        out.extend(sequence_pairs(r["root"], r["sequence_id"], stride, max_pairs, point_columns))
+    return out
+
+
+class PairLoader:
+    """Rows of pairs -> a batch of tensors for the net; an LRU memory cache of prepared scans."""
+
+    def __init__(self, cache: ScanCache, net_params: NetParams, memory_mb: float = 1024):
+        self.cache = cache
+        self.net_params = net_params
+        self.memory_bytes = int(memory_mb * 2**20)
+        self._mem: OrderedDict = OrderedDict()
+        self._bytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    def scan(self, root: str, sequence_id: str, frame: int) -> dict:
+        key = (str(root), str(sequence_id), int(frame))
+        item = self._mem.get(key)
+        if item is not None:
+            self._mem.move_to_end(key)
+            self.hits += 1
+            return item
+        self.misses += 1
+        s = self.cache.get(root, sequence_id, frame)
+        item = {"xyz": s["xyz"], "normals": s["normals"], "graphs": pyramid_graphs(s["xyz"], self.net_params)}
+        size = s["xyz"].nbytes * 2 + sum(a.nbytes for v in item["graphs"].values() for a in v)
+        if size <= self.memory_bytes:
+            self._mem[key] = item
+            self._bytes += size
+            item["_bytes"] = size
+            while self._bytes > self.memory_bytes and self._mem:
+                _, old = self._mem.popitem(last=False)
+                self._bytes -= old["_bytes"]
+        return item
+
+    def batch(self, roots, sequence_ids, frames_src, frames_tgt, T_gt=None, device=None) -> dict:
+        src = [self.scan(r, s, f) for r, s, f in zip(roots, sequence_ids, frames_src)]
+        tgt = [self.scan(r, s, f) for r, s, f in zip(roots, sequence_ids, frames_tgt)]
+        out = {
+            "src_xyz": torch.from_numpy(np.stack([x["xyz"] for x in src])).to(device),
+            "src_normals": torch.from_numpy(np.stack([x["normals"] for x in src])).to(device),
+            "tgt_xyz": torch.from_numpy(np.stack([x["xyz"] for x in tgt])).to(device),
+            "tgt_normals": torch.from_numpy(np.stack([x["normals"] for x in tgt])).to(device),
+            "src_graphs": collate_graphs([x["graphs"] for x in src], device),
+            "tgt_graphs": collate_graphs([x["graphs"] for x in tgt], device),
+        }
+        if T_gt is not None:
+            T = np.asarray(np.stack([np.asarray(t, dtype=np.float64) for t in T_gt])).reshape(-1, 4, 4)
+            out["T_gt"] = torch.from_numpy(T).to(device) if np.isfinite(T).all() else None
+        return out
+
+    def batch_from_rows(self, rows: list[dict], device=None) -> dict:
+        return self.batch(
+            [r["root"] for r in rows],
+            [r["sequence_id"] for r in rows],
+            [r["frame_src"] for r in rows],
+            [r["frame_tgt"] for r in rows],
+            [r["T_gt"] for r in rows],
+            device,
+        )

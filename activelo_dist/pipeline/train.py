@@ -1,0 +1,414 @@
+"""Training the odometry net on Ray Train (V2): ``TorchTrainer`` + DDP, one shard of pairs per worker.
+
+Driver side, ``train_model`` (called by the active loop every round):
+
+1. pair rows of the selected sequences (``model/pairs.py``) -> a Ray Dataset
+2. scans not yet preprocessed are computed in parallel by Ray Data into the ``ScanCache``
+3. ``TorchTrainer(train_loop_per_worker)`` with ``RunConfig(storage_path=<root>/ray_results, name=run_name)``:
+   checkpoints every epoch, resumes from the latest one when the same ``name`` runs again (Ray Train
+   V2 restores its checkpoint manager from storage), retries worker failures (``FailureConfig``)
+4. returns the last checkpoint (a directory with ``model.pt``), the global epoch, loss and history.
+
+Worker side, ``train_loop_per_worker(config)`` builds everything from the plain ``config`` dict:
+model (from the resumed / initial checkpoint's model config when there is one), Adam with the paper's
+betas and learning-rate schedule in *global* epochs (``lr`` before ``lr_drop_epoch``, ``lr_after``
+from it on, counted across rounds), and trains ``target_epoch - global_epoch`` epochs. Rank 0 writes the
+checkpoint and logs metrics to MLflow (``MlflowClient`` with the URI from the config, step = global
+epoch); every rank calls ``ray.train.report``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import resource
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from activelo_dist.config import Config
+from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
+from activelo_dist.errors import DataError, StorageError
+from activelo_dist.model.infer import CHECKPOINT_FILE, read_checkpoint
+from activelo_dist.model.loss import LossParams, loss_params, odometry_loss
+from activelo_dist.model.net import NetParams, OdometryNet, model_params
+from activelo_dist.model.pairs import PairLoader, training_pairs
+
+logger = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------------
+# shared by the Ray loop and the plain (single-process) loop
+# ---------------------------------------------------------------------------------------------
+def lr_for_epoch(global_epoch: int, lr: float, lr_after: float, lr_drop_epoch: int) -> float:
+    """Paper schedule: ``lr`` for global epochs ``0 .. lr_drop_epoch-1``, then ``lr_after``."""
+    return lr if global_epoch < lr_drop_epoch else lr_after
+
+
+def make_optimizer(model: torch.nn.Module, lr: float, betas) -> torch.optim.Optimizer:
+    try:
+        return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(betas), fused=True)
+    except (RuntimeError, TypeError):  # fused kernels unavailable for this device/dtype
+        return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(betas))
+
+
+def train_step(model, optimizer, batch: dict, lp: LossParams) -> dict:
+    out = model(
+        batch["src_xyz"], batch["tgt_xyz"], batch["src_normals"], batch["tgt_normals"], batch["src_graphs"], batch["tgt_graphs"]
+    )
+    loss, stats = odometry_loss(out, batch["tgt_xyz"], lp, batch.get("T_gt"))
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return stats
+
+
+def save_checkpoint(directory: str | Path, model, optimizer, net_params: NetParams, pre: dict, global_epoch: int, history: list) -> Path:
+    module = model.module if hasattr(model, "module") else model
+    path = Path(directory) / CHECKPOINT_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(
+        {
+            "model_state": module.state_dict(),
+            "model_config": asdict(net_params),
+            "preprocess": pre,
+            "optimizer_state": optimizer.state_dict(),
+            "global_epoch": int(global_epoch),
+            "history": history,
+        },
+        tmp,
+    )
+    os.replace(tmp, path)
+    return path
+
+
+def _maxrss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def _mean_stats(stats: list[dict], weights: list[int]) -> dict:
+    keys = set().union(*stats) if stats else set()
+    out = {}
+    for k in keys:
+        vals = [(s[k], w) for s, w in zip(stats, weights) if k in s]
+        out[k] = float(sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# worker
+# ---------------------------------------------------------------------------------------------
+def train_loop_per_worker(config: dict) -> None:
+    import ray.train
+    import ray.train.torch
+    from ray.train import Checkpoint
+
+    ctx = ray.train.get_context()
+    rank, world = ctx.get_world_rank(), ctx.get_world_size()
+    torch.set_num_threads(max(1, int(config["cpus_per_worker"])))
+    torch.manual_seed(int(config["seed"]))
+
+    # Resume (this run's latest checkpoint) > initial checkpoint (previous round) > fresh model.
+    state = None
+    resumed = ray.train.get_checkpoint()
+    if resumed is not None:
+        with resumed.as_directory() as d:
+            state = read_checkpoint(d)
+    elif config.get("init_checkpoint"):
+        state = read_checkpoint(config["init_checkpoint"])
+    net_params = NetParams.from_dict(state["model_config"] if state else config["model"])
+    model = OdometryNet(**asdict(net_params))
+    if state:
+        model.load_state_dict(state["model_state"])
+    global_epoch = int(state["global_epoch"]) if state else 0
+    history = list(state.get("history", [])) if state else []
+    model = ray.train.torch.prepare_model(model)
+    device = ray.train.torch.get_device()
+    optimizer = make_optimizer(model, config["lr"], config["betas"])
+    if state and state.get("optimizer_state"):
+        optimizer.load_state_dict(state["optimizer_state"])
+    del state
+
+    lp = LossParams.from_dict(config["loss"])
+    cache = ScanCache(config["cache_root"], PreprocessParams.from_dict(config["preprocess"]), config["point_columns"])
+    loader = PairLoader(cache, net_params, config["memory_cache_mb"])
+    shard = ray.train.get_dataset_shard("train")
+    bs = int(config["batch_size"])
+    target = int(config["target_epoch"])
+    mlf = _MlflowLogger(config.get("mlflow_uri"), config.get("mlflow_run_id")) if rank == 0 else None
+
+    columns = None  # this worker's pair rows, read from its Ray Data shard once per run
+    while global_epoch < target:
+        lr = lr_for_epoch(global_epoch, config["lr"], config["lr_after"], config["lr_drop_epoch"])
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        model.train()
+        t0 = time.perf_counter()
+        if columns is None:
+            columns = _read_shard(shard)
+        n_rows = len(columns["root"])
+        # Same seed on every rank and resume: the order depends on (seed, global epoch, rank) only.
+        order = np.random.default_rng([int(config["seed"]), global_epoch, rank]).permutation(n_rows)
+        t_compute = 0.0
+        stats, sizes = [], []
+        for s in range(0, n_rows, bs):
+            idx = order[s : s + bs]
+            batch = loader.batch(
+                columns["root"][idx], columns["sequence_id"][idx], columns["frame_src"][idx], columns["frame_tgt"][idx],
+                list(columns["T_gt"][idx]), device,
+            )
+            tc = time.perf_counter()
+            stats.append(train_step(model, optimizer, batch, lp))
+            t_compute += time.perf_counter() - tc
+            sizes.append(len(idx))
+        epoch_s = time.perf_counter() - t0
+        global_epoch += 1
+        m = _mean_stats(stats, sizes)
+        n_pairs = int(sum(sizes))
+        if world > 1:  # average over workers, sum the pairs
+            import torch.distributed as dist
+
+            keys = sorted(m)
+            t = torch.tensor([m[k] * n_pairs for k in keys] + [n_pairs, epoch_s], dtype=torch.float64)
+            dist.all_reduce(t)
+            n_tot = int(t[len(keys)])
+            m = {k: float(t[i] / max(1, n_tot)) for i, k in enumerate(keys)}
+            n_pairs, epoch_s = n_tot, float(t[len(keys) + 1]) / world
+        metrics = {
+            "global_epoch": global_epoch,
+            "lr": lr,
+            "pairs": n_pairs,
+            "epoch_s": epoch_s,
+            "pairs_per_s": n_pairs / max(epoch_s, 1e-9),
+            "compute_pairs_per_s": sum(sizes) / max(t_compute, 1e-9),
+            "maxrss_mb": _maxrss_mb(),
+            "cache_hits": loader.hits,
+            "cache_misses": loader.misses,
+            **m,
+        }
+        history.append({k: v for k, v in metrics.items() if isinstance(v, (int, float))})
+        if rank == 0:
+            with tempfile.TemporaryDirectory() as tmp:
+                save_checkpoint(tmp, model, optimizer, net_params, config["preprocess"], global_epoch, history)
+                ray.train.report(metrics, checkpoint=Checkpoint.from_directory(tmp))
+            mlf.log(metrics, global_epoch)
+        else:
+            ray.train.report(metrics)
+
+
+def _read_shard(shard) -> dict[str, np.ndarray]:
+    """All rows of this worker's shard as numpy columns (pair rows are a few bytes each)."""
+    parts: dict[str, list] = {}
+    for b in shard.iter_batches(batch_size=4096, batch_format="numpy"):
+        for k, v in b.items():
+            parts.setdefault(k, []).append(np.asarray(v))
+    if not parts:
+        return {k: np.zeros(0) for k in ("root", "sequence_id", "frame_src", "frame_tgt", "T_gt")}
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+class _MlflowLogger:
+    """Rank-0 MLflow metrics through ``MlflowClient`` (no global active run in the worker)."""
+
+    KEYS = ("loss", "p2p", "t_err_m", "r_err_deg", "weight_mean", "lr", "pairs_per_s", "epoch_s", "maxrss_mb")
+
+    def __init__(self, uri: str | None, run_id: str | None):
+        self.client = None
+        self.run_id = run_id
+        if uri and run_id:
+            try:
+                from mlflow.tracking import MlflowClient
+
+                self.client = MlflowClient(tracking_uri=uri)
+            except Exception as exc:  # tracking must never stop training
+                logger.warning("MLflow unavailable (%s); training goes on without it", exc)
+
+    def log(self, metrics: dict, step: int) -> None:
+        if self.client is None:
+            return
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        ms = [Metric(f"train/{k}", float(metrics[k]), now, int(step)) for k in self.KEYS if k in metrics]
+        try:
+            self.client.log_batch(self.run_id, metrics=ms)
+        except Exception as exc:
+            logger.warning("MLflow log_batch failed (%s); training goes on", exc)
+
+
+# ---------------------------------------------------------------------------------------------
+# driver
+# ---------------------------------------------------------------------------------------------
+def cache_root(cfg: Config) -> Path | None:
+    # Shared with scoring and evaluation (they pass <root>/cache too): <root>/cache/<params hash>/…
+    return cfg.root_path() / "cache" if cfg.preprocessing.cache else None
+
+
+def scan_cache(cfg: Config) -> ScanCache:
+    """Factory: the ScanCache of this config (``<root>/cache/preprocess``)."""
+    return ScanCache(cache_root(cfg), preprocess_params(cfg.preprocessing), cfg.data.point_columns)
+
+
+def _preprocess_batch(batch: dict, cache: ScanCache) -> dict:
+    """Ray Data task: fill the scan cache for a batch of (root, sequence_id, frame)."""
+    for r, s, f in zip(batch["root"], batch["sequence_id"], batch["frame"]):
+        cache.get(str(r), str(s), int(f))
+    return {"n": np.asarray([len(batch["root"])])}
+
+
+def warm_cache(cache: ScanCache, pair_rows: list[dict], parallel: bool = True) -> int:
+    """Preprocess (in parallel, Ray Data tasks) every scan of ``pair_rows`` not yet cached; -> count."""
+    if cache.dir is None:
+        return 0
+    scans = {(r["root"], r["sequence_id"], f) for r in pair_rows for f in (r["frame_src"], r["frame_tgt"])}
+    missing = [{"root": a, "sequence_id": b, "frame": c} for a, b, c in sorted(scans) if not cache.has(a, b, c)]
+    if not missing:
+        return 0
+    t0 = time.perf_counter()
+    if parallel and len(missing) > 16:
+        import ray
+
+        ds = ray.data.from_items(missing).map_batches(_preprocess_batch, fn_kwargs={"cache": cache}, batch_size=16,
+                                                      num_cpus=1)
+        ds.materialize()
+    else:
+        _preprocess_batch({k: [m[k] for m in missing] for k in ("root", "sequence_id", "frame")}, cache)
+    logger.info("preprocessed %d scans in %.1f s into %s", len(missing), time.perf_counter() - t0, cache.dir)
+    return len(missing)
+
+
+def _mlflow_run(cfg: Config, run_name: str, mlflow_run_id: str | None) -> str | None:
+    if not cfg.tracking.enabled:
+        return None
+    if mlflow_run_id:
+        return mlflow_run_id
+    try:
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(tracking_uri=cfg.mlflow_uri())
+        exp = client.get_experiment_by_name(cfg.tracking.experiment)
+        exp_id = exp.experiment_id if exp else client.create_experiment(cfg.tracking.experiment)
+        run = client.create_run(exp_id, run_name=run_name, tags={"activelo.kind": "train"})
+        from activelo_dist.config import flat_params
+        from mlflow.entities import Param
+
+        params = [Param(k, str(v)[:500]) for k, v in flat_params(cfg).items() if k.startswith(("model.", "train.", "preprocessing."))]
+        client.log_batch(run.info.run_id, params=params)
+        return run.info.run_id
+    except Exception as exc:
+        logger.warning("MLflow run could not be created at %s (%s); training without tracking", cfg.mlflow_uri(), exc)
+        return None
+
+
+def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlflow_run_id: str | None) -> dict:
+    """The plain dict the worker builds everything from (picklable, no pydantic objects)."""
+    cr = cache_root(cfg)
+    return {
+        "model": asdict(model_params(cfg.model)),
+        "loss": asdict(loss_params(cfg.train)),
+        "preprocess": preprocess_params(cfg.preprocessing).to_dict(),
+        "cache_root": None if cr is None else str(cr),
+        "point_columns": cfg.data.point_columns,
+        "cpus_per_worker": cfg.train.cpus_per_worker,
+        "batch_size": cfg.train.batch_size,
+        "lr": cfg.train.lr,
+        "lr_after": cfg.train.lr_after,
+        "lr_drop_epoch": cfg.train.lr_drop_epoch,
+        "betas": list(cfg.train.betas),
+        "seed": cfg.train.seed,
+        "memory_cache_mb": cfg.train.memory_cache_mb,
+        "target_epoch": int(target_epoch),
+        "init_checkpoint": init_checkpoint,
+        "mlflow_uri": cfg.mlflow_uri() if mlflow_run_id else None,
+        "mlflow_run_id": mlflow_run_id,
+    }
+
+
+def train_model(
+    cfg: Config,
+    catalog_path: str | Path,
+    sequence_ids: list[str],
+    epochs: int,
+    init_checkpoint: str | None,
+    run_name: str,
+    mlflow_run_id: str | None = None,
+) -> dict:
+    """Train ``epochs`` more epochs on the pairs of ``sequence_ids`` (continuing ``init_checkpoint``).
+
+    Returns ``{"checkpoint": dir with model.pt, "global_epoch", "loss", "pairs", "wall_s", "history"
+    (this call's epochs), "mlflow_run_id", "run_name"}``. Running again with the same ``run_name``
+    resumes that run from its latest checkpoint up to the same target epoch.
+    """
+    import ray
+    from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
+    from ray.train.torch import TorchConfig, TorchTrainer
+
+    from activelo_dist.pipeline.ray_utils import init_ray
+
+    t0 = time.perf_counter()
+    # The Train controller polls its workers every 2 s by default; a round of a few seconds of
+    # training on a small machine spends most of its time waiting on that. 0.25 s costs nothing.
+    os.environ.setdefault("RAY_TRAIN_HEALTH_CHECK_INTERVAL_S", "0.25")
+    if epochs < 0:
+        raise DataError(f"train_model: epochs must be >= 0, got {epochs}")
+    init_ray(cfg.ray)
+    rows = training_pairs(str(catalog_path), list(sequence_ids), cfg.train.pair_stride, cfg.train.max_pairs_per_sequence,
+                          cfg.data.point_columns)
+    if not rows:
+        raise DataError(f"{catalog_path}: sequences {list(sequence_ids)[:10]} have no consecutive scan pairs to train on")
+    if len(rows) < cfg.train.num_workers:
+        raise DataError(f"{catalog_path}: {len(rows)} training pairs for {cfg.train.num_workers} workers; "
+                        "every worker needs at least one pair (lower train.num_workers)")
+    cache = scan_cache(cfg)
+    warm_cache(cache, rows)
+
+    init_epoch = 0
+    if init_checkpoint:
+        init_epoch = int(read_checkpoint(init_checkpoint).get("global_epoch", 0))
+    target = init_epoch + int(epochs)
+    run_id = _mlflow_run(cfg, run_name, mlflow_run_id)
+    storage = cfg.root_path() / "ray_results"
+    storage.mkdir(parents=True, exist_ok=True)
+    trainer = TorchTrainer(
+        train_loop_per_worker,
+        train_loop_config=loop_config(cfg, target, None if init_checkpoint is None else str(init_checkpoint), run_id),
+        scaling_config=ScalingConfig(
+            num_workers=cfg.train.num_workers,
+            use_gpu=cfg.train.use_gpu,
+            resources_per_worker={"CPU": cfg.train.cpus_per_worker, **({"GPU": 1} if cfg.train.use_gpu else {})},
+        ),
+        run_config=RunConfig(
+            storage_path=str(storage),
+            name=run_name,
+            failure_config=FailureConfig(max_failures=cfg.train.max_failures),
+            checkpoint_config=CheckpointConfig(num_to_keep=cfg.train.checkpoints_to_keep),
+        ),
+        torch_config=TorchConfig(backend="nccl" if cfg.train.use_gpu else "gloo"),
+        datasets={"train": ray.data.from_items(rows)},
+    )
+    result = trainer.fit()
+    if result.error is not None:
+        raise result.error
+    if result.checkpoint is None:
+        if epochs == 0 and init_checkpoint:
+            ckpt_dir = str(Path(init_checkpoint) if Path(init_checkpoint).is_dir() else Path(init_checkpoint).parent)
+        else:
+            raise StorageError(f"{storage / run_name}: training finished without a checkpoint")
+    else:
+        ckpt_dir = result.checkpoint.path
+    ckpt = read_checkpoint(ckpt_dir)
+    hist = [h for h in ckpt.get("history", []) if h.get("global_epoch", 0) > init_epoch]
+    return {
+        "checkpoint": str(ckpt_dir),
+        "global_epoch": int(ckpt["global_epoch"]),
+        "loss": float(hist[-1]["loss"]) if hist else float("nan"),
+        "pairs": len(rows),
+        "wall_s": time.perf_counter() - t0,
+        "history": hist,
+        "mlflow_run_id": run_id,
+        "run_name": run_name,
+    }

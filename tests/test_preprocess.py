@@ -1,0 +1,157 @@
+"""Scan preprocessing (crop, ground, voxel, normals, fixed size) and the on-disk ScanCache."""
+
+from __future__ import annotations
+
+import os
+import pickle
+
+import numpy as np
+import pytest
+
+from activelo_dist.config import load_config
+from activelo_dist.data.kitti import read_scan, write_scan
+from activelo_dist.data.preprocess import (
+    PreprocessParams,
+    ScanCache,
+    crop_range,
+    estimate_normals,
+    frame_seed,
+    preprocess_params,
+    preprocess_scan,
+    voxel_downsample,
+)
+from activelo_dist.errors import DataError
+
+
+def box_room(n: int = 20000, seed: int = 0) -> np.ndarray:
+    """Ground at z = -1.7 and four walls at |x| = 15, |y| = 12, seen from the origin."""
+    rng = np.random.default_rng(seed)
+    k = n // 5
+    g = np.c_[rng.uniform(-15, 15, k), rng.uniform(-12, 12, k), np.full(k, -1.7)]
+    wx = np.c_[np.repeat([-15.0, 15.0], k // 2), rng.uniform(-12, 12, 2 * (k // 2)), rng.uniform(-1.7, 3, 2 * (k // 2))]
+    wy = np.c_[rng.uniform(-15, 15, 2 * k), np.repeat([-12.0, 12.0], k), rng.uniform(-1.7, 3, 2 * k)]
+    pts = np.vstack([g, wx, wy])
+    return np.c_[pts, rng.uniform(0, 1, len(pts))].astype(np.float32)
+
+
+def test_fixed_size_deterministic_and_seeded():
+    pts = box_room()
+    a = preprocess_scan(pts, n_points=300, seed=1)
+    b = preprocess_scan(pts, n_points=300, seed=1)
+    c = preprocess_scan(pts, n_points=300, seed=2)
+    assert a["xyz"].shape == (300, 3) and a["normals"].shape == (300, 3)
+    assert a["xyz"].dtype == np.float32 and a["normals"].dtype == np.float32
+    np.testing.assert_array_equal(a["xyz"], b["xyz"])
+    assert not np.array_equal(a["xyz"], c["xyz"])
+    assert len(np.unique(a["xyz"], axis=0)) == 300  # enough points: no repeats
+    assert frame_seed(0, "07", 3) == frame_seed(0, "07", 3) != frame_seed(0, "07", 4)
+
+
+def test_normals_are_unit_correct_and_face_the_sensor():
+    out = preprocess_scan(box_room(), n_points=800, voxel_size_m=0.3, normal_radius_m=1.0, seed=0)
+    xyz, n = out["xyz"], out["normals"]
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    assert ((n * xyz).sum(1) <= 1e-6).all()  # n . (0 - p) >= 0
+    ground = np.abs(xyz[:, 2] + 1.7) < 0.05
+    inner = ground & (np.abs(xyz[:, 0]) < 14) & (np.abs(xyz[:, 1]) < 11)
+    assert inner.sum() > 50
+    assert np.median(n[inner, 2]) > 0.99
+    wall = np.abs(np.abs(xyz[:, 0]) - 15) < 0.05
+    wall &= (np.abs(xyz[:, 1]) < 11) & (xyz[:, 2] > -1.0) & (xyz[:, 2] < 2.5)
+    assert np.median(np.abs(n[wall, 0])) > 0.99
+    assert (np.sign(n[wall, 0]) == -np.sign(xyz[wall, 0])).all()
+
+
+def test_normals_agree_with_open3d_on_real_kitti(kitti_root):
+    import open3d as o3d
+
+    pts = read_scan(kitti_root / "sequences" / "05" / "velodyne" / "000000.bin")
+    cloud = voxel_downsample(crop_range(pts[:, :3].astype(np.float64), 1.0, 60.0), 0.3)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=1.0, max_nn=30))
+    pcd.orient_normals_towards_camera_location(np.zeros(3))
+    sel = np.random.default_rng(0).choice(len(cloud), 2000, replace=False)
+    ours = estimate_normals(cloud, cloud[sel], 1.0, 30)
+    cos = (ours * np.asarray(pcd.normals)[sel]).sum(1)
+    assert np.mean(cos > 0.99) > 0.97
+
+
+def test_range_crop_ground_removal_and_padding():
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(-80, 80, (5000, 2)), rng.uniform(-1.8, 2.0, 5000)]
+    out = preprocess_scan(pts, min_range_m=5.0, max_range_m=30.0, remove_ground=True, ground_height_m=-1.0,
+                          voxel_size_m=0.5, n_points=400)
+    r = np.linalg.norm(out["xyz"], axis=1)
+    assert r.max() <= 30.0 + 1e-4 and r.min() > 4.0
+    assert out["xyz"][:, 2].min() > -1.0 - 1e-4
+    # Fewer points than asked: every point appears, the rest are repeats.
+    few = rng.uniform(5, 10, (40, 3))
+    o = preprocess_scan(few, n_points=100, voxel_size_m=0.01, normal_max_nn=5)
+    assert o["xyz"].shape == (100, 3)
+    assert len(np.unique(o["xyz"], axis=0)) == 40
+
+
+def test_empty_after_crop_is_a_data_error():
+    with pytest.raises(DataError, match="points left after the range crop"):
+        preprocess_scan(np.full((100, 4), 200.0, np.float32), max_range_m=60.0)
+    with pytest.raises(DataError, match=r"\[M, >=3\]"):
+        preprocess_scan(np.zeros((10, 2)))
+
+
+def test_params_from_config_and_hash():
+    cfg = load_config(None, ["preprocessing.n_points=128", "preprocessing.voxel_size_m=0.5"])
+    p = preprocess_params(cfg.preprocessing)
+    assert isinstance(p, PreprocessParams) and p.n_points == 128 and p.voxel_size_m == 0.5
+    assert p.key() == preprocess_params(cfg.preprocessing).key()
+    assert p.key() != PreprocessParams(n_points=129, voxel_size_m=0.5).key()
+    assert PreprocessParams.from_dict({**p.to_dict(), "unknown": 1}) == p
+
+
+def test_scan_cache_computes_once_and_notices_a_rewritten_scan(tmp_path):
+    root = tmp_path / "pool"
+    write_scan(root, "a", 0, box_room(seed=0))
+    params = PreprocessParams(n_points=200)
+    cache = ScanCache(tmp_path / "cache", params)
+    path = cache.path(root, "a", 0)
+    assert not path.exists() and not cache.has(root, "a", 0)
+    first = cache.get(root, "a", 0)
+    assert path.is_file() and cache.has(root, "a", 0)
+    assert path.parent.parent.parent.name == params.key()
+    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+    mtime = path.stat().st_mtime_ns
+    again = cache.get(root, "a", 0)
+    assert path.stat().st_mtime_ns == mtime  # read back, not recomputed
+    np.testing.assert_array_equal(first["xyz"], again["xyz"])
+    # Same as computing without a cache, and a cache survives pickling (Ray workers).
+    np.testing.assert_array_equal(ScanCache(None, params).get(root, "a", 0)["xyz"], first["xyz"])
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(cache)).get(root, "a", 0)["normals"], first["normals"])
+    # Other parameters live in another folder.
+    other = ScanCache(tmp_path / "cache", PreprocessParams(n_points=100))
+    assert other.get(root, "a", 0)["xyz"].shape == (100, 3) and other.dir != cache.dir
+    # A rewritten scan (new content) is recomputed, not served stale.
+    write_scan(root, "a", 0, box_room(n=15000, seed=5))
+    os.utime(root / "sequences" / "a" / "velodyne" / "000000.bin", ns=(1, 1))
+    assert not np.array_equal(cache.get(root, "a", 0)["xyz"], first["xyz"])
+    # A corrupt cache file is recomputed with a warning.
+    path.write_bytes(b"not an npz")
+    assert cache.get(root, "a", 0)["xyz"].shape == (200, 3)
+
+
+def test_scan_cache_errors_name_the_scan(tmp_path):
+    cache = ScanCache(tmp_path / "cache", PreprocessParams())
+    with pytest.raises(DataError, match=r"000007\.bin: scan file not found \(sequence s, frame 7\)"):
+        cache.get(tmp_path, "s", 7)
+    write_scan(tmp_path, "s", 1, np.full((10, 4), 500.0, np.float32))
+    with pytest.raises(DataError, match=r"000001\.bin \(sequence s, frame 1\).*range crop"):
+        cache.get(tmp_path, "s", 1)
+
+
+def test_real_kitti_scan(kitti_root):
+    cache = ScanCache(None, PreprocessParams(n_points=1024))
+    out = cache.get(kitti_root, "01", 0)
+    assert out["xyz"].shape == (1024, 3)
+    assert np.linalg.norm(out["xyz"], axis=1).max() <= 60.0 + 1e-3
+    # A large share of a KITTI scan is road: near the car, points below the sensor have upward normals.
+    low = (out["xyz"][:, 2] < -1.4) & (np.linalg.norm(out["xyz"][:, :2], axis=1) < 20.0)
+    assert low.sum() > 100
+    assert np.mean(out["normals"][low, 2] > 0.9) > 0.8

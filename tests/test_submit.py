@@ -78,7 +78,7 @@ def ray_head():
         "ray", "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={gcs}",
         "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", f"--dashboard-agent-listen-port={agent_http}",
         f"--dashboard-agent-grpc-port={agent_grpc}", f"--runtime-env-agent-port={rt_env}",
-        f"--metrics-export-port={metrics}", f"--ray-client-server-port={client}", "--num-cpus=1",
+        f"--metrics-export-port={metrics}", f"--ray-client-server-port={client}", "--num-cpus=2",
         "--object-store-memory=100000000", f"--temp-dir={base / 'ray'}", "--disable-usage-stats",
     ]
     log = open(base / "head.log", "w")
@@ -163,6 +163,33 @@ def test_submitted_job_fails_cleanly_on_bad_storage(ray_head, tmp_path):
     r = _submit(ray_head, ray_head["env"], "python", "jobs/smoke.py", "--set", f"storage.root={afile / 'sub'}")
     out = r.stdout + r.stderr
     assert r.returncode != 0 and "preflight failed: storage.root" in out
+
+
+def test_submit_active_loop_job(ray_head, tmp_path):
+    """The whole active loop exactly as a user submits it; the MLflow run and artifacts it wrote."""
+    root = tmp_path / "runs"
+    overrides = [f"storage.root={root}", "data.synth_preset=tiny", "itss.u=2", "ais.h=1", "ais.n_augmentations=3",
+                 "strategy.names=[activelo]", "strategy.rounds=1", "strategy.epochs_init=1",
+                 "strategy.epochs_round=1", "preprocessing.n_points=256", "tracking.experiment=submitted"]
+    sets = [a for o in overrides for a in ("--set", o)]
+    r = _submit(ray_head, ray_head["env"], "python", "jobs/active_loop.py", "--config", "configs/quickstart.yaml",
+                *sets, timeout=900)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-4000:]
+    assert "succeeded" in out
+    state = json.loads((root / "runs" / "submitted" / "activelo-s0" / "state.json").read_text())
+    assert state["finished"] and len(state["selected"]) == 3
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{root}/mlflow.db")
+    exp = client.get_experiment_by_name("submitted")
+    runs = client.search_runs([exp.experiment_id], filter_string="tags.`activelo.kind` = 'loop'")
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"
+    assert "avg/rpe_t" in runs[0].data.metrics
+    arts = {a.path for a in client.list_artifacts(runs[0].info.run_id)}
+    assert {"round00", "round01", "final", "config.yaml"} <= arts
+    final = {a.path for a in client.list_artifacts(runs[0].info.run_id, "final/model")}
+    assert "final/model/model.pt" in final
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -372,3 +372,17 @@ def test_cli_synth_and_preview(tmp_path):
     res = runner.invoke(app, ["data", "preview", str(tmp_path / "p"), "--sequence", "snow002", "--frames", "99",
                               "--out", str(tmp_path / "png")])
     assert res.exit_code != 0
+
+
+def test_quickstart_runs_without_kitti_and_benchmark_does_not(monkeypatch):
+    """A fresh machine has no KITTI: quickstart uses procedural clear drives, benchmark stops."""
+    from activelo_dist.data.synth import presets
+
+    monkeypatch.setattr(presets, "default_kitti_poses", lambda: None)
+    specs = presets.build_preset("quickstart", seed=0, kitti_poses="auto")
+    clear = [s for s in specs if s.domain == "general"]
+    assert [s.sequence_id for s in clear] == ["clear000", "clear001", "clear002"]
+    assert all(s.trajectory.source == "procedural" for s in clear)
+    assert len(specs) == 12
+    with pytest.raises(DataError, match="no KITTI poses folder is set"):
+        presets.build_preset("benchmark", seed=0, kitti_poses="auto")

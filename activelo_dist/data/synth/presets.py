@@ -14,6 +14,8 @@ are hard (heavy snow, open area, traffic, fast) -- the shape of the paper's CADC
 
 from __future__ import annotations
 
+import logging
+
 from pathlib import Path
 from typing import Literal
 
@@ -340,10 +342,36 @@ def _build_pool(name: str, seed: int, kitti_poses: str | Path | None, *, sensor:
 
 
 def preset_quickstart(seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:
-    """9 pool (3 clear KITTI replays + 6 snowy) and 3 test sequences; ~1 minute on 2 cores."""
-    return _build_pool("quickstart", seed, kitti_poses, sensor=QUICK16, kitti_seqs=["00", "01", "07"], n_snowy=6,
-                       n_pool_scans=20, tests={"dynamic": 1, "snowy_1": 1, "snowy_2": 1}, n_test_scans=50,
-                       min_test_length_m=40.0)
+    """9 pool (3 clear KITTI replays + 6 snowy) and 3 test sequences; ~1 minute on 2 cores.
+
+    The quickstart must run on any fresh machine: where no KITTI poses folder is set or found
+    (``data.kitti_poses: auto`` looks in ``../shared/data/kitti/poses``), its three
+    clear sequences are procedural drives (urban, suburban, open) instead of KITTI replays, with a
+    warning. The ``benchmark`` preset has no such fallback (the paper's protocol needs KITTI).
+    """
+    kitti = ["00", "01", "07"]
+    if not kitti_poses:  # none given and none found at the usual place (an explicit wrong path still fails)
+        logging.getLogger(__name__).warning(
+            "quickstart: no KITTI poses folder found (data.kitti_poses / --kitti-poses); "
+            "its 3 clear sequences are procedural drives instead of KITTI replays")
+        kitti = []
+    specs = _build_pool("quickstart", seed, kitti_poses, sensor=QUICK16, kitti_seqs=kitti, n_snowy=6,
+                        n_pool_scans=20, tests={"dynamic": 1, "snowy_1": 1, "snowy_2": 1}, n_test_scans=50,
+                        min_test_length_m=40.0)
+    if kitti:
+        return specs
+    rng = _preset_rng(seed, "quickstart-clear")
+    clear = []
+    for k, scene_type in enumerate(("urban", "suburban", "open")):
+        clear.append(SequenceSpec(
+            sequence_id=f"clear{k:03d}", index=100 + k, seed=sequence_seed(seed, 100 + k), split="pool",
+            domain="general", difficulty=0.3 if scene_type == "open" else 0.05, preset="quickstart",
+            sensor=QUICK16, weather=WeatherSpec(kind="clear"), scene=_scene(rng, scene_type),
+            traffic=TrafficSpec(n_vehicles=int(rng.integers(1, 5)), n_pedestrians=int(rng.integers(0, 3))),
+            trajectory=TrajectorySpec(source="procedural", n_scans=20, style=("city", "city", "highway")[k],
+                                      cruise_speed_mps=float((8.0, 10.0, 20.0)[k]), stop_prob=0.0),
+        ))
+    return clear + specs
 
 
 def preset_benchmark(seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:
@@ -380,10 +408,25 @@ PRESETS = {
 }
 
 
+def default_kitti_poses() -> Path | None:
+    """The usual place of a KITTI poses folder: ``../shared/data/kitti/poses`` from the working
+    directory or from the repository checkout; None where neither exists."""
+    for base in (Path.cwd(), Path(__file__).resolve().parents[3]):
+        p = (base / ".." / "shared" / "data" / "kitti" / "poses").resolve()
+        if p.is_dir():
+            return p
+    return None
+
+
 def build_preset(name: str, seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:
-    """The sequence specs of preset ``name``; raises ConfigError for an unknown name."""
+    """The sequence specs of preset ``name``; raises ConfigError for an unknown name.
+
+    ``kitti_poses`` "auto" (or "") means: the usual place if it exists (``default_kitti_poses``).
+    """
     try:
         builder = PRESETS[name]
     except KeyError:
         raise ConfigError(f"unknown synthetic preset {name!r}; expected one of {sorted(PRESETS)}") from None
+    if kitti_poses is None or str(kitti_poses) in ("", "auto"):
+        kitti_poses = default_kitti_poses()
     return builder(seed=seed, kitti_poses=kitti_poses)

@@ -380,7 +380,7 @@ def test_quickstart_runs_without_kitti_and_benchmark_does_not(monkeypatch):
 
     monkeypatch.setattr(presets, "default_kitti_poses", lambda: None)
     specs = presets.build_preset("quickstart", seed=0, kitti_poses="auto")
-    clear = [s for s in specs if s.domain == "general"]
+    clear = [s for s in specs if s.domain == "general" and s.split == "pool"]
     assert [s.sequence_id for s in clear] == ["clear000", "clear001", "clear002"]
     assert all(s.trajectory.source == "procedural" for s in clear)
     assert len(specs) == 12

@@ -10,6 +10,10 @@ preprocessing:
 model:
   levels: 4
   feature_dim: 64
+  knn: 16
+  corr_knn: 16
+  edge_levels: 2
+  refine_steps: 1
 train:
   num_workers: 4
   use_gpu: true

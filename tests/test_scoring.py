@@ -166,3 +166,23 @@ def test_unaugment_convention_matches_net_convention():
     T = small_pose(0.5, 0.1, 0.0, 0.0, 0.0, 0.1)
     A = small_pose(0.1, -0.2, 0.05, 0.01, 0.02, -0.03)
     assert np.allclose(unaugment(T @ se3_inverse(A), A), T)
+
+
+@pytest.mark.ray
+def test_scoring_actor_killed_mid_job_scores_stay_complete(ray_local, snow_pair_pool, net_checkpoint, tmp_path):
+    """An actor SIGKILLs itself when the second sequence arrives; Ray restarts it, retries the batch."""
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.pipeline.scoring import score_sequences
+
+    root, cat = snow_pair_pool
+    catalog = read_catalog(cat)
+    ids = catalog.column("sequence_id").to_pylist()
+    ref = score_sequences(_cfg(tmp_path / "ref", 1), str(net_checkpoint), catalog, ids, round_idx=1)
+    cfg = _cfg(tmp_path / "faulty", 1)
+    fault = cfg.root_path() / ".fault"
+    fault.mkdir(parents=True)
+    trigger = fault / "kill_scorer_at_copy_snow"
+    trigger.write_text("")
+    got = score_sequences(cfg, str(net_checkpoint), catalog, ids, round_idx=1)
+    assert not trigger.exists(), "the fault was not injected"
+    assert got.equals(ref), (got.to_pydict(), ref.to_pydict())

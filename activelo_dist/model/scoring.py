@@ -185,11 +185,34 @@ class PairScorer:
 
 
 class SequenceScorer(PairScorer):
-    """The callable class of the Ray Data scoring job: catalog rows in, per-sequence scores out."""
+    """The callable class of the Ray Data scoring job: catalog rows in, per-sequence scores out.
 
-    def __init__(self, *args, stride: int = 1, max_pairs: int = 0, **kwargs):
+    ``fault_dir``: fault-injection hook for the fault-tolerance tests. If the file
+    ``<fault_dir>/kill_scorer_at_<sequence_id>`` exists when that sequence arrives, the actor
+    removes it and kills its own process (SIGKILL), once.
+    """
+
+    def __init__(self, *args, stride: int = 1, max_pairs: int = 0, fault_dir: str | None = None, **kwargs):
         super().__init__(*args, **kwargs)
         self.stride, self.max_pairs = stride, max_pairs
+        self.fault_dir = fault_dir
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:  # type: ignore[override]
+        if self.fault_dir:
+            _maybe_die(self.fault_dir, [str(s) for s in batch["sequence_id"]])
         return self.score_sequences(batch, self.stride, self.max_pairs)
+
+
+def _maybe_die(fault_dir: str, sequence_ids: list[str]) -> None:
+    import os
+    import signal
+    from pathlib import Path
+
+    for sid in sequence_ids:
+        trigger = Path(fault_dir) / f"kill_scorer_at_{sid}"
+        try:
+            trigger.unlink()
+        except FileNotFoundError:
+            continue
+        logger.warning("fault injection: scoring actor %d dies at sequence %s", os.getpid(), sid)
+        os.kill(os.getpid(), signal.SIGKILL)

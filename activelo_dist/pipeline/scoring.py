@@ -78,7 +78,8 @@ def score_sequences(
     edges = np.linspace(0, n, k + 1).round().astype(int)
     blocks = [sub.slice(a, b - a) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
     kwargs = scorer_kwargs(cfg, checkpoint, round_idx, seed)
-    kwargs.update(stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
+    kwargs.update(stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence,
+                  fault_dir=str(cfg.root_path() / ".fault"))
     ds = ray.data.from_arrow(blocks).map_batches(
         _scorer_class(),
         fn_constructor_kwargs=kwargs,

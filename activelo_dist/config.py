@@ -79,6 +79,8 @@ class ModelConfig(Section):
     edge_levels: int = Field(1, ge=1)  # levels (from the coarsest) with kNN edge layers; finer: point-wise
     # Extra correspondence + solve passes at the finest level: 1 = better poses, ~25 % slower.
     refine_steps: int = Field(0, ge=0)
+    # Extra passes at the coarsest level (cheaper; helps large motions).
+    coarse_steps: int = Field(0, ge=0)
     damping: float = Field(1e-3, ge=0)  # relative Levenberg damping of the 6x6 solve
     solver_iterations: int = Field(1, ge=1)  # Gauss-Newton steps per level
     normal_knn: int = Field(12, ge=3)  # only when no normals are given

@@ -144,11 +144,13 @@ def test_output_is_a_valid_se3_and_levels_compose():
     assert len(out["levels"]) == 3 and torch.equal(out["levels"][-1], out["T"])
     assert [w.shape[1] for w in out["weights"]] == level_sizes(256, 3, 0.5, 32) == [64, 128, 256]
     assert all(((w > 0) & (w < 1)).all() for w in out["weights"])
+    steps = small_net(coarse_steps=1, refine_steps=2)(S, T, nS, nT)
+    assert [w.shape[1] for w in steps["weights"]] == [64, 64, 128, 256, 256, 256]
 
 
 def test_gradients_reach_every_parameter():
     S, T, nS, nT, G = make_pairs(2, 256, seed=4)
-    net = small_net(edge_levels=2)  # exercise edge and point-wise fine layers
+    net = small_net(edge_levels=2, coarse_steps=1, refine_steps=1)  # edge + point-wise layers, extra steps
     out = net(S, T, nS, nT)
     loss, _ = odometry_loss(out, T, LossParams(supervised_weight=0.5), G)
     loss.backward()

@@ -63,9 +63,10 @@ def test_lr_schedule_counts_global_epochs():
     assert [lr_for_epoch(e, 1e-3, 1e-4, 15) for e in (0, 14, 15, 40)] == [1e-3, 1e-3, 1e-4, 1e-4]
 
 
-def test_train_continue_resume_and_mlflow(ray_local, pool, tmp_path):
-    from activelo_dist.pipeline.train import train_model
+def test_train_continue_and_mlflow(ray_local, pool, tmp_path):
     from mlflow.tracking import MlflowClient
+
+    from activelo_dist.pipeline.train import train_model
 
     _, catalog = pool
     cfg = _cfg(tmp_path)
@@ -90,20 +91,29 @@ def test_train_continue_resume_and_mlflow(ray_local, pool, tmp_path):
     assert set(steps) == {2 * 4 + 2}  # 2 epochs x 4 batches, then 1 epoch x 2 batches: Adam went on
     assert any(not torch.equal(ck1["model_state"][k], ck2["model_state"][k]) for k in ck1["model_state"])
 
-    # The same run name again resumes that run: already at its target, it trains nothing.
-    r3 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=r1["checkpoint"], run_name="r1",
-                     mlflow_run_id=r1["mlflow_run_id"])
-    assert r3["global_epoch"] == 3
-    ck3 = read_checkpoint(r3["checkpoint"])
-    assert all(torch.equal(ck2["model_state"][k], ck3["model_state"][k]) for k in ck2["model_state"])
-
     # One MLflow run, a step per global epoch.
     hist = MlflowClient(tracking_uri=cfg.mlflow_uri()).get_metric_history(r1["mlflow_run_id"], "train/loss")
     assert sorted(m.step for m in hist) == [1, 2, 3]
+    assert [m.value for m in sorted(hist, key=lambda m: m.step)] == pytest.approx([h["loss"] for h in r1["history"] + r2["history"]])
 
     model, meta = load_checkpoint(r2["checkpoint"])
     T = predict_pairs(model, np.random.default_rng(0).normal(0, 5, (1, 128, 3)), np.random.default_rng(1).normal(0, 5, (1, 128, 3)))
     np.testing.assert_allclose(np.linalg.det(T[:, :3, :3]), 1.0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_same_run_name_resumes(ray_local, pool, tmp_path):
+    """A rerun with the same name restores that run's latest checkpoint and, already at its
+    target epoch, trains nothing (the job-restart path of the active loop); ~25 s, so slow."""
+    from activelo_dist.pipeline.train import train_model
+
+    _, catalog = pool
+    cfg = _cfg(tmp_path, "tracking.enabled=false")
+    r1 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=None, run_name="once")
+    r2 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=None, run_name="once")
+    assert r1["global_epoch"] == r2["global_epoch"] == 1 and r2["history"][-1]["global_epoch"] == 1
+    a, b = read_checkpoint(r1["checkpoint"]), read_checkpoint(r2["checkpoint"])
+    assert all(torch.equal(a["model_state"][k], b["model_state"][k]) for k in a["model_state"])
 
 
 @pytest.mark.slow

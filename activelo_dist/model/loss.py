@@ -131,14 +131,14 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
     cap = huber(torch.tensor(params.max_corr_dist_m), params.huber_delta_m)
     stats: dict[str, float] = {}
     trees = build_trees(tgt_xyz)
-    for l, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"])):
+    for lvl, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"], strict=True)):
         r, dist = point_to_plane_terms(src_l, tgt_xyz, tgt_normals, T_l, trees)
         # Trimmed Huber: points without a target within max_corr_dist cost a constant.
         h = torch.where(dist <= params.max_corr_dist_m, huber(r, params.huber_delta_m), cap.to(r))
-        lvl = h.mean()
-        lam = params.level_decay ** (L - 1 - l)
-        total = total + lam * lvl
-        stats[f"loss_l{l}"] = float(lvl.detach())
+        lvl_loss = h.mean()
+        lam = params.level_decay ** (L - 1 - lvl)
+        total = total + lam * lvl_loss
+        stats[f"loss_l{lvl}"] = float(lvl_loss.detach())
     stats["p2p"] = stats[f"loss_l{L - 1}"]
     if T_gt is not None:
         T_gt = T_gt.to(out["T"].device)

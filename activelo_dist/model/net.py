@@ -52,8 +52,9 @@ class NetParams:
     coarse_layers: int = 2
     # Levels (from the coarsest) whose features use kNN edge layers; finer ones are point-wise.
     edge_levels: int = 1
-    # Extra correspondence + solve passes at the finest level (re-found neighbours, own weights).
+    # Extra correspondence + solve passes at the finest / coarsest level (re-found neighbours, own weights).
     refine_steps: int = 0
+    coarse_steps: int = 0
     damping: float = 1e-3
     solver_iterations: int = 1
     normal_knn: int = 12
@@ -141,7 +142,7 @@ def estimate_normals(xyz: torch.Tensor, k: int = 12) -> torch.Tensor:
 
 def level_sizes(n_points: int, levels: int, ratio: float, min_points: int) -> list[int]:
     """Points per level, coarse -> fine; the finest level keeps all ``n_points``."""
-    sizes = [max(min(min_points, n_points), int(round(n_points * ratio ** (levels - 1 - l)))) for l in range(levels)]
+    sizes = [max(min(min_points, n_points), int(round(n_points * ratio ** (levels - 1 - i)))) for i in range(levels)]
     return [min(s, n_points) for s in sizes]
 
 
@@ -170,7 +171,7 @@ def pyramid_graphs(xyz: np.ndarray, params: NetParams) -> dict[str, list[np.ndar
     sizes = level_sizes(N, params.levels, params.level_ratio, params.min_level_points)
     knn, up = [], []
     prev_tree = None
-    for l, n in enumerate(sizes):
+    for n in sizes:
         pts = xyz[stride_index_np(N, n)]
         tree = cKDTree(pts)
         k = min(params.knn, n)
@@ -185,9 +186,9 @@ def collate_graphs(graphs: list[dict], device=None) -> dict[str, list[torch.Tens
     """Stack per-cloud ``pyramid_graphs`` into batched long tensors (``knn[l] [B,k,n_l]``, ``up[l] [B,n_l]``)."""
     L = len(graphs[0]["knn"])
     out = {"knn": [], "up": []}
-    for l in range(L):
-        out["knn"].append(torch.from_numpy(np.stack([g["knn"][l] for g in graphs]).astype(np.int64)).to(device))
-        out["up"].append(torch.from_numpy(np.stack([g["up"][l] for g in graphs]).astype(np.int64)).to(device))
+    for lvl in range(L):
+        out["knn"].append(torch.from_numpy(np.stack([g["knn"][lvl] for g in graphs]).astype(np.int64)).to(device))
+        out["up"].append(torch.from_numpy(np.stack([g["up"][lvl] for g in graphs]).astype(np.int64)).to(device))
     return out
 
 
@@ -209,7 +210,7 @@ def pyramid_graphs_torch(xyz: torch.Tensor, params: NetParams) -> dict[str, list
 
 
 def _cat_graphs(a: dict, b: dict) -> dict:
-    return {key: [torch.cat([x, y]) for x, y in zip(a[key], b[key])] for key in a}
+    return {key: [torch.cat([x, y]) for x, y in zip(a[key], b[key], strict=True)] for key in a}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -263,7 +264,7 @@ class PyramidEncoder(nn.Module):
         self.coarse = nn.ModuleList([EdgeLayer(dims[i], dims[i + 1]) for i in range(coarse_layers)])
         self.edge_levels = edge_levels
         self.fine = nn.ModuleList(
-            [EdgeLayer(3 + feature_dim, feature_dim) if l < edge_levels else PointLayer(feature_dim) for l in range(1, levels)]
+            [EdgeLayer(3 + feature_dim, feature_dim) if i < edge_levels else PointLayer(feature_dim) for i in range(1, levels)]
         )
 
     def forward(self, xyz_levels, normal_levels, graphs) -> list[torch.Tensor]:
@@ -272,16 +273,16 @@ class PyramidEncoder(nn.Module):
         for layer in self.coarse:
             f = layer(f, xyz_levels[0], graphs["knn"][0])
         feats.append(f)
-        for l in range(1, len(xyz_levels)):
-            up = graphs["up"][l]  # [B, n_l] nearest level-(l-1) point
+        for lv in range(1, len(xyz_levels)):
+            up = graphs["up"][lv]  # [B, n_l] nearest level-(lv-1) point
             parent = torch.gather(f, 1, up[..., None].expand(-1, -1, f.shape[-1]))  # [B, n_l, F]
-            x = torch.cat([normal_levels[l], parent], -1)
-            layer = self.fine[l - 1]
+            x = torch.cat([normal_levels[lv], parent], -1)
+            layer = self.fine[lv - 1]
             if isinstance(layer, EdgeLayer):
-                f = layer(x, xyz_levels[l], graphs["knn"][l])
+                f = layer(x, xyz_levels[lv], graphs["knn"][lv])
             else:
-                parent_xyz = torch.gather(xyz_levels[l - 1], 1, up[..., None].expand(-1, -1, 3))
-                f = layer(x, xyz_levels[l] - parent_xyz)
+                parent_xyz = torch.gather(xyz_levels[lv - 1], 1, up[..., None].expand(-1, -1, 3))
+                f = layer(x, xyz_levels[lv] - parent_xyz)
             feats.append(f)
         return feats
 
@@ -346,9 +347,11 @@ class OdometryNet(nn.Module):
         self.params = p = NetParams(**kwargs)
         self.encoder = PyramidEncoder(p.levels, p.feature_dim, p.coarse_layers, p.edge_levels)
         L = p.levels
-        sig = [p.sigma_coarse_m * (p.sigma_fine_m / p.sigma_coarse_m) ** (l / max(1, L - 1)) for l in range(L)]
-        sig += [p.sigma_fine_m] * p.refine_steps
-        self.corr = nn.ModuleList([Correspondence(p.feature_dim, s) for s in sig])
+        sig = [p.sigma_coarse_m * (p.sigma_fine_m / p.sigma_coarse_m) ** (i / max(1, L - 1)) for i in range(L)]
+        # Correspondence + solve steps: the coarsest level 1 + coarse_steps times, every finer level
+        # once, the finest refine_steps more times.
+        self.step_levels = [0] * p.coarse_steps + list(range(L)) + [L - 1] * p.refine_steps
+        self.corr = nn.ModuleList([Correspondence(p.feature_dim, sig[lv]) for lv in self.step_levels])
 
     def config(self) -> dict:
         return asdict(self.params)
@@ -392,7 +395,7 @@ class OdometryNet(nn.Module):
         tgt_graphs = pyramid_graphs_torch(tgt_xyz, p) if tgt_graphs is None else tgt_graphs
         if N == M:  # one encoder pass over source and target together
             f = self.encoder(
-                [torch.cat(x) for x in zip(ps, pt)], [torch.cat(x) for x in zip(ns, nt)], _cat_graphs(src_graphs, tgt_graphs)
+                [torch.cat(x) for x in zip(ps, pt, strict=True)], [torch.cat(x) for x in zip(ns, nt, strict=True)], _cat_graphs(src_graphs, tgt_graphs)
             )
             fs, ft = [x[:B] for x in f], [x[B:] for x in f]
         else:
@@ -401,18 +404,17 @@ class OdometryNet(nn.Module):
         T = identity(B, device=dev)  # T_tgt_src so far, float64
         levels, weights = [], []
         src_used = []
-        for step in range(p.levels + p.refine_steps):
-            l = min(step, p.levels - 1)  # refinement steps repeat the finest level
+        for step, lv in enumerate(self.step_levels):
             # 3.-4. warp the source by the pose so far; soft correspondences and weights
-            ps_w = transform(T, ps[l])
-            ns_w = rotate(T, ns[l])
-            q_hat, n_hat, w = self.corr[step](ps_w, ns_w, fs[l], pt[l], nt[l], ft[l], p.corr_knn)
+            ps_w = transform(T, ps[lv])
+            ns_w = rotate(T, ns[lv])
+            q_hat, n_hat, w = self.corr[step](ps_w, ns_w, fs[lv], pt[lv], nt[lv], ft[lv], p.corr_knn)
             # 5. weighted point-to-plane solve; compose coarse to fine: T_l = dT_l @ T_{l-1}
             dT = solve_point_to_plane(ps_w, q_hat, n_hat, w, p.damping, p.solver_iterations)
             T = dT @ T
             levels.append(T)
             weights.append(w)
-            src_used.append(ps[l])
+            src_used.append(ps[lv])
         return {
             "T": T,
             "levels": levels,

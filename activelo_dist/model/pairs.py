@@ -116,8 +116,8 @@ class PairLoader:
         return item
 
     def batch(self, roots, sequence_ids, frames_src, frames_tgt, T_gt=None, device=None) -> dict:
-        src = [self.scan(r, s, f) for r, s, f in zip(roots, sequence_ids, frames_src)]
-        tgt = [self.scan(r, s, f) for r, s, f in zip(roots, sequence_ids, frames_tgt)]
+        src = [self.scan(r, s, f) for r, s, f in zip(roots, sequence_ids, frames_src, strict=True)]
+        tgt = [self.scan(r, s, f) for r, s, f in zip(roots, sequence_ids, frames_tgt, strict=True)]
         out = {
             "src_xyz": torch.from_numpy(np.stack([x["xyz"] for x in src])).to(device),
             "src_normals": torch.from_numpy(np.stack([x["normals"] for x in src])).to(device),

@@ -12,7 +12,10 @@ Driver side, ``train_model`` (called by the active loop every round):
 Worker side, ``train_loop_per_worker(config)`` builds everything from the plain ``config`` dict:
 model (from the resumed / initial checkpoint's model config when there is one), Adam with the paper's
 betas and learning-rate schedule in *global* epochs (``lr`` before ``lr_drop_epoch``, ``lr_after``
-from it on, counted across rounds), and trains ``target_epoch - global_epoch`` epochs. Rank 0 writes the
+from it on, counted across rounds), and trains ``target_epoch - global_epoch`` epochs. The worker
+reads its Ray Data shard once per run (pair rows are tiny) and reshuffles it every epoch with a
+generator seeded by (seed, global epoch, rank): re-executing the split costs ~0.5 s per epoch,
+as much as a whole epoch of a small round. Rank 0 writes the
 checkpoint and logs metrics to MLflow (``MlflowClient`` with the URI from the config, step = global
 epoch); every rank calls ``ray.train.report``.
 """
@@ -94,7 +97,7 @@ def _mean_stats(stats: list[dict], weights: list[int]) -> dict:
     keys = set().union(*stats) if stats else set()
     out = {}
     for k in keys:
-        vals = [(s[k], w) for s, w in zip(stats, weights) if k in s]
+        vals = [(s[k], w) for s, w in zip(stats, weights, strict=True) if k in s]
         out[k] = float(sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals)))
     return out
 
@@ -148,6 +151,7 @@ def train_loop_per_worker(config: dict) -> None:
             g["lr"] = lr
         model.train()
         t0 = time.perf_counter()
+        t_wall = time.time()  # epoch start; differences of consecutive starts include checkpointing
         if columns is None:
             columns = _read_shard(shard)
         n_rows = len(columns["root"])
@@ -180,6 +184,7 @@ def train_loop_per_worker(config: dict) -> None:
             n_pairs, epoch_s = n_tot, float(t[len(keys) + 1]) / world
         metrics = {
             "global_epoch": global_epoch,
+            "epoch_start_time": t_wall,
             "lr": lr,
             "pairs": n_pairs,
             "epoch_s": epoch_s,
@@ -255,7 +260,7 @@ def scan_cache(cfg: Config) -> ScanCache:
 
 def _preprocess_batch(batch: dict, cache: ScanCache) -> dict:
     """Ray Data task: fill the scan cache for a batch of (root, sequence_id, frame)."""
-    for r, s, f in zip(batch["root"], batch["sequence_id"], batch["frame"]):
+    for r, s, f in zip(batch["root"], batch["sequence_id"], batch["frame"], strict=True):
         cache.get(str(r), str(s), int(f))
     return {"n": np.asarray([len(batch["root"])])}
 
@@ -293,8 +298,9 @@ def _mlflow_run(cfg: Config, run_name: str, mlflow_run_id: str | None) -> str | 
         exp = client.get_experiment_by_name(cfg.tracking.experiment)
         exp_id = exp.experiment_id if exp else client.create_experiment(cfg.tracking.experiment)
         run = client.create_run(exp_id, run_name=run_name, tags={"activelo.kind": "train"})
-        from activelo_dist.config import flat_params
         from mlflow.entities import Param
+
+        from activelo_dist.config import flat_params
 
         params = [Param(k, str(v)[:500]) for k, v in flat_params(cfg).items() if k.startswith(("model.", "train.", "preprocessing."))]
         client.log_batch(run.info.run_id, params=params)

@@ -1,7 +1,7 @@
 """AIS scoring throughput: pairs/s with 1 and 2 scoring actors (Ray Data actor pool), the ratio,
 and a projection of scoring time for a pool of 1e6 sequences on N nodes.
 
-    python benchmarks/scoring_speed.py [--preset quickstart] [--repeats 3]
+    python benchmarks/scoring_speed.py [--preset quickstart | --catalog POOL/catalog.parquet] [--repeats 3]
 
 Runs on a local Ray cluster with 2 CPUs. Scores the pool sequences of the preset with a freshly
 initialised net (the cost of scoring does not depend on the weights). The first pass warms the
@@ -21,6 +21,8 @@ from pathlib import Path
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="quickstart")
+    ap.add_argument("--catalog", default="", help="score this existing pool instead of generating --preset")
+    ap.add_argument("--max-pairs", type=int, default=0, help="ais.max_pairs_per_sequence (0 = all)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--augmentations", type=int, default=4)
     ap.add_argument("--pairs-per-sequence", type=int, default=35, help="for the 1e6 projection (benchmark pool: 35)")
@@ -37,10 +39,14 @@ def main() -> None:
     from activelo_dist.pipeline.train import save_checkpoint
 
     tmp = Path(tempfile.mkdtemp(prefix="scoring_bench_"))
-    cfg = load_config(None, [f"storage.root={tmp}", f"ais.n_augmentations={args.augmentations}"])
+    cfg = load_config(None, [f"storage.root={tmp}", f"ais.n_augmentations={args.augmentations}",
+                             f"ais.max_pairs_per_sequence={args.max_pairs}"])
     init_ray(cfg.ray)
-    catalog_path = generate_pool(args.preset, tmp / "pool", seed=0, workers=2, kitti_poses=cfg.data.kitti_poses,
-                                 progress=False)
+    if args.catalog:
+        catalog_path = Path(args.catalog)
+    else:
+        catalog_path = generate_pool(args.preset, tmp / "pool", seed=0, workers=2,
+                                     kitti_poses=cfg.data.kitti_poses, progress=False)
     catalog = read_catalog(catalog_path)
     ids = [s for s, sp in zip(catalog.column("sequence_id").to_pylist(), catalog.column("split").to_pylist(),
                               strict=True) if sp == "pool"]

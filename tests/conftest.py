@@ -30,3 +30,12 @@ def ray_local():
         init_ray(RayConfig(num_cpus=2))
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture(autouse=True)
+def _no_leaked_mlflow_uri(monkeypatch):
+    """mlflow.set_tracking_uri() exports MLFLOW_TRACKING_URI into os.environ; without this, a test
+    that logged to its own store would send the next test's subprocesses (which inherit the
+    environment) to that store. Each test starts without it and leaves none behind."""
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.delenv("ACTIVELO_MLFLOW_URI", raising=False)

@@ -50,11 +50,18 @@ def load_runs(tracking_uri: str, experiment: str) -> list[dict]:
     return out
 
 
+EVAL_KEYS = ("t_rel", "r_rel", "rpe_t", "rpe_r")
+
+
 def _groups(runs: list[dict]) -> list[str]:
+    """Test groups: metric prefixes that carry evaluation keys (training logs other prefixes)."""
     gs = set()
     for r in runs:
         for vals in r["steps"].values():
-            gs.update(k.split("/")[0] for k in vals if "/" in k and not k.startswith("avg/"))
+            for k in vals:
+                g, _, name = k.partition("/")
+                if name in EVAL_KEYS and g != "avg":
+                    gs.add(g)
     return sorted(gs)
 
 
@@ -149,6 +156,8 @@ def render_costs(rows: list[dict]) -> str:
     for r in rows:
         total = (r["sequence_epochs"] or 0) + (r["sequence_passes_scored"] or 0)
         paper = None if r["paper_L_train"] is None else r["paper_L_train"] + (r["paper_L_remain"] or 0)
+        if r["strategy"] == "full":  # the paper's formula for the full pool is L_full
+            paper = r["paper_L_full"]
         lines.append(f"| {r['strategy']}-s{r['seed']} | {f(r['budget_pct'], '{:.0f}')} | {f(r['sequence_epochs'])} | "
                      f"{f(r['sequence_passes_scored'])} | {total:.0f} | {f(paper)} | {f(r['paper_L_full'])} | "
                      f"{r['wall_train_s']:.0f} | {r['wall_score_s']:.0f} | {r['wall_evaluate_s']:.0f} |")

@@ -2,7 +2,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from activelo_dist.data.catalog import build_catalog, make_catalog, read_catalog, summarize_catalog, write_catalog
+from activelo_dist.data.catalog import (
+    build_catalog,
+    make_catalog,
+    read_catalog,
+    summarize_catalog,
+    write_catalog,
+)
 from activelo_dist.errors import DataError
 from tests.helpers import write_fake_sequence
 

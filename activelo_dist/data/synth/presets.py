@@ -15,7 +15,6 @@ are hard (heavy snow, open area, traffic, fast) -- the shape of the paper's CADC
 from __future__ import annotations
 
 import logging
-
 from pathlib import Path
 from typing import Literal
 

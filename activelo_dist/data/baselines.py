@@ -18,6 +18,7 @@ previous scan's frame) and chains it: ``T_world_curr = T_world_prev @ T_prev_cur
 from __future__ import annotations
 
 import logging
+from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -41,17 +42,18 @@ def crop_range(points: np.ndarray, min_range_m: float = 0.0, max_range_m: float 
     return xyz[keep]
 
 
-class Odometry:
+class Odometry(ABC):
     """Base: feed scans in order, get ``T_world_lidar`` per scan (first = identity)."""
 
     name = "odometry"
 
+    @abstractmethod
     def reset(self) -> None:
-        raise NotImplementedError
+        """Forget every scan seen so far."""
 
+    @abstractmethod
     def register_frame(self, points: np.ndarray, frame: int | None = None) -> np.ndarray:
         """Register the next scan ``[M, C]``; returns its pose ``T_world_lidar [4, 4]``."""
-        raise NotImplementedError
 
     def run(self, scans: Iterable[tuple[int, np.ndarray]] | Iterable[np.ndarray]) -> np.ndarray:
         """Poses of every scan, in order. Items are ``(frame, points)`` or plain ``points``."""
@@ -80,13 +82,13 @@ class FrameToFrame(Odometry):
         self._T_prev_curr_last = np.eye(4)
 
     # -- stage hooks -----------------------------------------------------------------------
+    @abstractmethod
     def prepare(self, xyz: np.ndarray):
         """Downsample / normals / index one scan; the result is kept as the next target."""
-        raise NotImplementedError
 
+    @abstractmethod
     def align(self, source, target, init_T_target_source: np.ndarray) -> np.ndarray:
         """``T_target_source [4, 4]`` mapping source points into the target frame."""
-        raise NotImplementedError
 
     def register_frame(self, points: np.ndarray, frame: int | None = None) -> np.ndarray:
         xyz = crop_range(points, self.min_range_m, self.max_range_m)

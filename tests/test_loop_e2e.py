@@ -52,9 +52,14 @@ def _write_cfg(tmp: Path, catalog: Path) -> Path:
     return p
 
 
+def _env() -> dict:
+    """This environment without MLflow URIs an earlier test may have exported (mlflow does)."""
+    return {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI")}
+
+
 def _run(cfg: Path, timeout=600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)],
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, env=_env())
 
 
 def _state(root: Path) -> dict:
@@ -112,7 +117,7 @@ def test_run_completes_and_logs_everything(uninterrupted):
 def test_compare_reads_the_run_back(uninterrupted, tmp_path):
     root, _, _ = uninterrupted
     r = subprocess.run([sys.executable, "-m", "activelo_dist", "compare", "--experiment", "e2e", "--out", str(tmp_path),
-                        "--set", f"storage.root={root}"], capture_output=True, text=True, timeout=120)
+                        "--set", f"storage.root={root}"], capture_output=True, text=True, timeout=120, env=_env())
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "table.md").read_text()
     assert "ActiveLO" in md and "avg rpe_t" in md
@@ -125,7 +130,7 @@ def test_killed_run_resumes_to_the_same_selection(uninterrupted, tiny_pool, tmp_
     root = tmp_path / "root"
     state_file = root / "runs" / "e2e" / "activelo-s0" / "state.json"
     proc = subprocess.Popen([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=_env())
     killed_after = None
     deadline = time.time() + 500
     try:

@@ -34,16 +34,23 @@ logger = logging.getLogger(__name__)
 PAIR_COLUMNS = ("root", "sequence_id", "frame_src", "frame_tgt", "T_gt")
 
 
+def scan_pairs(seq: KittiSequence, stride: int = 1, max_pairs: int = 0) -> list[tuple[int, int]]:
+    """Consecutive frame pairs ``(i, i+1)`` whose two scans exist, every ``stride``-th, at most
+    ``max_pairs`` evenly spaced over the sequence (0 = all). Reads no pose."""
+    pairs = seq.consecutive_scan_pairs(1)[:: max(1, int(stride))]
+    if max_pairs and len(pairs) > max_pairs:
+        keep = np.unique(np.linspace(0, len(pairs) - 1, int(max_pairs)).round().astype(int))
+        pairs = [pairs[k] for k in keep]
+    return pairs
+
+
 def sequence_pairs(
     root: str, sequence_id: str, stride: int = 1, max_pairs: int = 0, point_columns: int = 4
 ) -> list[dict]:
     """Consecutive frame pairs ``(i, i+1)`` whose two scans exist, every ``stride``-th, at most
     ``max_pairs`` (evenly spaced; 0 = all)."""
     seq = KittiSequence(root, sequence_id, point_columns)
-    pairs = seq.consecutive_scan_pairs(1)[:: max(1, int(stride))]
-    if max_pairs and len(pairs) > max_pairs:
-        keep = np.unique(np.linspace(0, len(pairs) - 1, int(max_pairs)).round().astype(int))
-        pairs = [pairs[k] for k in keep]
+    pairs = scan_pairs(seq, stride, max_pairs)
     try:
         poses = seq.poses  # [N, 4, 4] T_world_lidar
     except DataError as exc:

@@ -100,15 +100,11 @@ def model_predictor(model, device: str = "cpu") -> Predictor:
 
 
 def expand_pairs(root: str, sequence_id: str, stride: int = 1, max_pairs: int = 0, point_columns: int = 4) -> list[dict]:
-    """Frame pairs (i, i+1) of one sequence whose two scans are present, every ``stride``-th."""
+    """Pair rows of one sequence for scoring (no ground truth is read: the pool is unlabelled)."""
     from activelo_dist.data.kitti import KittiSequence
+    from activelo_dist.model.pairs import scan_pairs
 
-    seq = KittiSequence(root, sequence_id, point_columns)
-    pairs = seq.consecutive_scan_pairs(1)[::stride]
-    if max_pairs and len(pairs) > max_pairs:
-        # evenly spread over the sequence, deterministic
-        idx = np.linspace(0, len(pairs) - 1, max_pairs).round().astype(int)
-        pairs = [pairs[i] for i in sorted(set(idx))]
+    pairs = scan_pairs(KittiSequence(root, sequence_id, point_columns), stride, max_pairs)
     return [
         {"root": str(root), "sequence_id": str(sequence_id), "frame_i": i, "frame_j": j, "pair_index": k}
         for k, (i, j) in enumerate(pairs)

@@ -64,6 +64,10 @@ class PreprocessingConfig(Section):
     # without replacement in a random order seeded by (seed, sequence, frame); padded by repetition.
     n_points: int = Field(512, ge=16)
     seed: int = 0
+    # The whole voxel cloud (at most this many points, a seeded subset beyond) with normals is kept
+    # as the dense target the net's finest level and the loss match against (0 = off: the
+    # target's n_points sample only).
+    dense_max_points: int = Field(32768, ge=0)
     cache: bool = True
 
 
@@ -81,7 +85,12 @@ class ModelConfig(Section):
     refine_steps: int = Field(0, ge=0)
     # Extra passes at the coarsest level (cheaper; helps large motions).
     coarse_steps: int = Field(0, ge=0)
-    damping: float = Field(1e-3, ge=0)  # relative Levenberg damping of the 6x6 solve
+    # Weight-shared dense refinement iterations at the finest level (0 = off), their gate (m).
+    dense_iterations: int = Field(8, ge=0)
+    dense_max_corr_m: float = Field(1.0, gt=0)
+    # Starting pose of each pair at inference: the previous pair's predicted motion, or identity.
+    init: Literal["constant_velocity", "identity"] = "constant_velocity"
+    damping: float = Field(1e-6, ge=0)  # Marquardt damping of the 6x6 solve (relative to each diagonal entry)
     solver_iterations: int = Field(1, ge=1)  # Gauss-Newton steps per level
     normal_knn: int = Field(12, ge=3)  # only when no normals are given
     sigma_coarse_m: float = Field(2.0, gt=0)
@@ -102,6 +111,15 @@ class TrainConfig(Section):
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)  # 0 = all
     supervised_weight: float = Field(0.0, ge=0)
+    # Rigid augmentation of the source scan (model/augment.py): yaw ~ U(-aug_yaw_deg, aug_yaw_deg),
+    # translation ~ N(0, aug_translation_m) per horizontal axis. 0 turns it off.
+    aug_yaw_deg: float = Field(5.0, ge=0)
+    aug_translation_m: float = Field(0.3, ge=0)
+    # Share of batches that start from a perturbed estimate of the net itself (as the
+    # constant-velocity start at evaluation does) instead of the identity, and the perturbation.
+    init_perturb_prob: float = Field(0.5, ge=0, le=1)
+    init_perturb_m: float = Field(0.1, ge=0)
+    init_perturb_deg: float = Field(0.5, ge=0)
     # Unsupervised loss: trimmed Huber point-to-plane at every level (model/loss.py).
     huber_delta_m: float = Field(0.1, gt=0)
     max_corr_dist_m: float = Field(2.0, gt=0)

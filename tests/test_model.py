@@ -141,11 +141,14 @@ def test_output_is_a_valid_se3_and_levels_compose():
     np.testing.assert_allclose(R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
     np.testing.assert_array_equal(Tp[:, 3], np.broadcast_to([0, 0, 0, 1.0], (3, 4)))
-    assert len(out["levels"]) == 3 and torch.equal(out["levels"][-1], out["T"])
-    assert [w.shape[1] for w in out["weights"]] == level_sizes(256, 3, 0.5, 32) == [64, 128, 256]
+    # three pyramid levels, then the dense refinement's pose as the finest "level"
+    assert len(out["levels"]) == 4 and torch.equal(out["levels"][-1], out["T"])
+    assert [w.shape[1] for w in out["weights"]] == level_sizes(256, 3, 0.5, 32) + [256] == [64, 128, 256, 256]
     assert all(((w > 0) & (w < 1)).all() for w in out["weights"])
     steps = small_net(coarse_steps=1, refine_steps=2)(S, T, nS, nT)
-    assert [w.shape[1] for w in steps["weights"]] == [64, 64, 128, 256, 256, 256]
+    assert [w.shape[1] for w in steps["weights"]] == [64, 64, 128, 256, 256, 256, 256]
+    plain = small_net(dense_iterations=0)(S, T, nS, nT)
+    assert [w.shape[1] for w in plain["weights"]] == [64, 128, 256]
 
 
 def test_gradients_reach_every_parameter():
@@ -281,15 +284,24 @@ def test_predict_sequence_integrates_consecutive_predictions(tmp_path):
     _save(net, tmp_path / "ck", pre)
     model, meta = load_checkpoint(tmp_path / "ck")
     cache = ScanCache(tmp_path / "cache", PreprocessParams.from_dict(pre))
-    T_world = predict_sequence(model, meta, root, "s0", cache, batch_size=3)
+    T_world = predict_sequence(model, meta, root, "s0", cache, batch_size=3, init="identity")
     assert T_world.shape == (5, 4, 4)
     np.testing.assert_array_equal(T_world[0], np.eye(4))
     scans = [cache.get(root, "s0", f) for f in range(5)]
+    assert all("dense_xyz" in s for s in scans)  # the dense target comes with every cached scan
     rel = predict_pairs(model, np.stack([s["xyz"] for s in scans[1:]]), np.stack([s["xyz"] for s in scans[:-1]]),
-                        np.stack([s["normals"] for s in scans[1:]]), np.stack([s["normals"] for s in scans[:-1]]))
+                        np.stack([s["normals"] for s in scans[1:]]), np.stack([s["normals"] for s in scans[:-1]]),
+                        scans[:-1])
     np.testing.assert_allclose(se3_inverse(T_world[:-1]) @ T_world[1:], rel, atol=1e-6)
+    # Constant velocity (the default): pair k starts from pair k-1's prediction, one pair at a time.
+    T_cv = predict_sequence(model, meta, root, "s0", cache)
+    rel_cv = se3_inverse(T_cv[:-1]) @ T_cv[1:]
+    for k in range(1, 4):
+        expect = predict_pairs(model, scans[k + 1]["xyz"][None], scans[k]["xyz"][None], scans[k + 1]["normals"][None],
+                               scans[k]["normals"][None], [scans[k]], rel_cv[k - 1][None])[0]
+        np.testing.assert_allclose(rel_cv[k], expect, atol=1e-6)
     # No cache: preprocessed in memory with the checkpoint's parameters -> the same trajectory.
-    np.testing.assert_allclose(predict_sequence(model, meta, root, "s0", None), T_world, atol=1e-6)
+    np.testing.assert_allclose(predict_sequence(model, meta, root, "s0", None), T_cv, atol=1e-6)
     T_first = poses[0] @ make_se3(np.eye(3), [5.0, 0, 0])
     np.testing.assert_allclose(predict_sequence(model, meta, root, "s0", cache, T_world_first=T_first)[0], T_first)
 

@@ -11,8 +11,13 @@ Per scan, in order (each a function below):
                        of it, which are then random subsets at no cost.
 5. ``estimate_normals`` PCA normals of the sampled points from their neighbourhood in the whole voxel
                        cloud (hybrid kNN/radius search as open3d's), oriented towards the sensor (origin)
+6. dense target        (``dense_max_points > 0``) the whole voxel cloud (at most ``dense_max_points``,
+                       a seeded random subset beyond) with normals at every point: the net matches
+                       its source sample against this cloud at the finest level and in the loss, so
+                       that two independent samples never have to meet (docs/model.md)
 
-``preprocess_scan`` returns ``{"xyz": [N, 3] float32, "normals": [N, 3] float32}``. ``ScanCache`` stores it
+``preprocess_scan`` returns ``{"xyz": [N, 3] float32, "normals": [N, 3] float32}`` plus
+``"dense_xyz", "dense_normals" [M, 3] float32`` when the dense target is on. ``ScanCache`` stores it
 under ``<cache_root>/<params hash>/<root tag>/<sequence_id>/<frame:06d>.npz`` (written atomically;
 the scan file's size and mtime are kept and checked, so a rewritten scan is recomputed).
 """
@@ -35,7 +40,7 @@ from activelo_dist.errors import DataError, StorageError
 logger = logging.getLogger(__name__)
 
 # Bump when the algorithm changes in a way the parameters do not capture (invalidates caches).
-PREPROCESS_VERSION = 1
+PREPROCESS_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,8 @@ class PreprocessParams:
     normal_max_nn: int = 30
     n_points: int = 512
     seed: int = 0
+    # Points of the dense target cloud kept per scan (0 = no dense target).
+    dense_max_points: int = 32768
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -146,8 +153,10 @@ def preprocess_scan(
     normal_max_nn: int = 30,
     n_points: int = 512,
     seed: int = 0,
+    dense_max_points: int = 0,
 ) -> dict:
-    """One scan ``[M, >=3]`` -> ``{"xyz": [n_points, 3] float32, "normals": [n_points, 3] float32}``."""
+    """One scan ``[M, >=3]`` -> ``{"xyz": [n_points, 3] float32, "normals": [n_points, 3] float32}``
+    (+ ``dense_xyz``/``dense_normals [M', 3]`` with ``dense_max_points > 0``)."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise DataError(f"scan: expected an [M, >=3] point array, got shape {pts.shape}")
@@ -162,9 +171,15 @@ def preprocess_scan(
             f"{' and ground removal' if remove_ground else ''} (of {len(pts)}); need at least 3"
         )
     cloud = voxel_downsample(xyz, voxel_size_m)  # [M, 3]
-    sel = cloud[sample_fixed(len(cloud), int(n_points), np.random.default_rng(seed))]
+    rng = np.random.default_rng(seed)
+    sel = cloud[sample_fixed(len(cloud), int(n_points), rng)]
     normals = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn)
-    return {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32)}
+    out = {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32)}
+    if dense_max_points > 0:
+        dense = cloud if len(cloud) <= dense_max_points else cloud[np.sort(rng.choice(len(cloud), int(dense_max_points), replace=False))]
+        out["dense_xyz"] = dense.astype(np.float32)
+        out["dense_normals"] = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn).astype(np.float32)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -230,13 +245,13 @@ class ScanCache:
             try:
                 with np.load(path) as z:
                     if np.array_equal(z["stamp"], stamp) and z["xyz"].shape == (self.params.n_points, 3):
-                        return {"xyz": z["xyz"], "normals": z["normals"]}
+                        return {k: z[k] for k in z.files if k != "stamp"}
             except (OSError, ValueError, KeyError) as exc:
                 logger.warning("%s: unreadable cache entry, recomputing (%s)", path, exc)
         out = self.compute(root, sequence_id, frame)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            _atomic_write_npz(path, xyz=out["xyz"], normals=out["normals"], stamp=stamp)
+            _atomic_write_npz(path, **out, stamp=stamp)
         return out
 
     def has(self, root: str | Path, sequence_id: str, frame: int) -> bool:

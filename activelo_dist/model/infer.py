@@ -71,21 +71,34 @@ def predict_pairs(
     tgt_batch: np.ndarray,
     src_normals: np.ndarray | None = None,
     tgt_normals: np.ndarray | None = None,
+    tgt_dense: list[dict] | None = None,
+    T_init: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``T_tgt_src [B, 4, 4] float64`` for ``src_batch, tgt_batch [B, N, 3]`` (normals optional: PCA inside)."""
+    """``T_tgt_src [B, 4, 4] float64`` for ``src_batch, tgt_batch [B, N, 3]`` (normals optional: PCA inside).
+
+    ``tgt_dense``: per pair the prepared target scan (``dense_xyz``, ``dense_normals``, optionally its
+    k-d ``tree``) to refine against; ``T_init [B, 4, 4]``: starting poses (default identity).
+    """
+    from activelo_dist.model.pairs import dense_batch
+
     dev = _device(model)
 
     def t(x):
         return None if x is None else torch.as_tensor(np.asarray(x, dtype=np.float32), device=dev)
 
+    dense = dense_batch(tgt_dense, dev) if tgt_dense else {}
+    T0 = None if T_init is None else torch.as_tensor(np.asarray(T_init, dtype=np.float64), device=dev)
     was_training = model.training
     model.eval()
-    out = model(t(src_batch), t(tgt_batch), t(src_normals), t(tgt_normals))
+    out = model(t(src_batch), t(tgt_batch), t(src_normals), t(tgt_normals),
+                tgt_dense_xyz=dense.get("tgt_dense_xyz"), tgt_dense_normals=dense.get("tgt_dense_normals"),
+                tgt_trees=dense.get("tgt_trees"), T_init=T0)
     model.train(was_training)
     return out["T"].double().cpu().numpy()
 
 
-def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_normals=None, tgt_normals=None) -> np.ndarray:
+def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_normals=None, tgt_normals=None,
+                 tgt_dense: dict | None = None, T_init: np.ndarray | None = None) -> np.ndarray:
     """``T_tgt_src (4, 4)`` of one pair ``src, tgt [N, 3]``."""
     return predict_pairs(
         model,
@@ -93,7 +106,21 @@ def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_norma
         np.asarray(tgt)[None, :, :3],
         None if src_normals is None else np.asarray(src_normals)[None],
         None if tgt_normals is None else np.asarray(tgt_normals)[None],
+        None if tgt_dense is None else [tgt_dense],
+        None if T_init is None else np.asarray(T_init)[None],
     )[0]
+
+
+def with_tree(scan: dict) -> dict:
+    """The prepared scan with a k-d tree of its dense cloud (built once, reused by every query)."""
+    if "dense_xyz" in scan and "tree" not in scan:
+        from scipy.spatial import cKDTree
+
+        scan = {**scan, "tree": cKDTree(scan["dense_xyz"])}
+    return scan
+
+
+INIT_MODES = ("constant_velocity", "identity")
 
 
 def predict_sequence(
@@ -105,12 +132,18 @@ def predict_sequence(
     batch_size: int = 8,
     point_columns: int = 4,
     T_world_first: np.ndarray | None = None,
+    init: str = "constant_velocity",
 ) -> np.ndarray:
     """``T_world_lidar [n_scans, 4, 4]`` of the scans present (in ``scan_frames`` order).
 
     Consecutive present scans form the pairs; the first pose is the identity or ``T_world_first``.
-    Without a cache the scans are preprocessed in memory with the checkpoint's parameters.
+    ``init="constant_velocity"`` starts every pair from the previous pair's predicted motion (as
+    the classical baselines do; pairs then run one after another), ``"identity"`` from the identity
+    (pairs batched ``batch_size`` at a time). Without a cache the scans are preprocessed in memory
+    with the checkpoint's parameters.
     """
+    if init not in INIT_MODES:
+        raise DataError(f"predict_sequence: init must be one of {INIT_MODES}, got {init!r}")
     seq = KittiSequence(root, sequence_id, point_columns)
     frames = [int(f) for f in seq.scan_frames]
     if not frames:
@@ -120,19 +153,24 @@ def predict_sequence(
     elif meta.get("preprocess") and cache.params != PreprocessParams.from_dict(meta["preprocess"]):
         logger.warning("sequence %s: cache parameters differ from the checkpoint's preprocessing", sequence_id)
     rel = []
-    prev = cache.get(root, sequence_id, frames[0])
-    for s in range(1, len(frames), batch_size):
-        chunk = [cache.get(root, sequence_id, f) for f in frames[s : s + batch_size]]
+    prev = with_tree(cache.get(root, sequence_id, frames[0]))
+    step = 1 if init == "constant_velocity" else max(1, int(batch_size))
+    T_last = None
+    for s in range(1, len(frames), step):
+        chunk = [with_tree(cache.get(root, sequence_id, f)) for f in frames[s : s + step]]
         tgts = [prev] + chunk[:-1]
-        rel.append(
-            predict_pairs(
-                model,
-                np.stack([c["xyz"] for c in chunk]),
-                np.stack([c["xyz"] for c in tgts]),
-                np.stack([c["normals"] for c in chunk]),
-                np.stack([c["normals"] for c in tgts]),
-            )
+        T_init = None if T_last is None or init == "identity" else T_last[None]
+        T = predict_pairs(
+            model,
+            np.stack([c["xyz"] for c in chunk]),
+            np.stack([c["xyz"] for c in tgts]),
+            np.stack([c["normals"] for c in chunk]),
+            np.stack([c["normals"] for c in tgts]),
+            tgts if all("dense_xyz" in c for c in tgts) else None,
+            T_init,
         )
+        rel.append(T)
+        T_last = T[-1]
         prev = chunk[-1]
     T_rel = np.concatenate(rel) if rel else np.zeros((0, 4, 4))
     return integrate_relative(T_rel, T_world_first)

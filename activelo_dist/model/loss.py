@@ -124,13 +124,21 @@ def pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> tuple[torch.Tensor, torch
 
 
 def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: torch.Tensor | None = None):
-    """Total loss (scalar tensor) and detached statistics (floats) for logging."""
-    tgt_normals = out["tgt_normals"]
+    """Total loss (scalar tensor) and detached statistics (floats) for logging.
+
+    The residuals are taken against the dense target the net refined against (``out["tgt_dense_xyz"]``,
+    the whole voxel cloud) when it has one, else against ``tgt_xyz``.
+    """
+    if out.get("tgt_dense_xyz") is not None:
+        tgt_xyz, tgt_normals, trees = out["tgt_dense_xyz"], out["tgt_dense_normals"], out.get("tgt_trees")
+    else:
+        tgt_normals, trees = out["tgt_normals"], None
+    if trees is None:
+        trees = build_trees(tgt_xyz)
     L = len(out["levels"])
     total = torch.zeros((), dtype=torch.float32, device=tgt_xyz.device)
     cap = huber(torch.tensor(params.max_corr_dist_m), params.huber_delta_m)
     stats: dict[str, float] = {}
-    trees = build_trees(tgt_xyz)
     for lvl, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"], strict=True)):
         r, dist = point_to_plane_terms(src_l, tgt_xyz, tgt_normals, T_l, trees)
         # Trimmed Huber: points without a target within max_corr_dist cost a constant.

@@ -19,6 +19,16 @@ Reads top to bottom like the backbone of the paper (HPPLO-Net, Zhou et al. 2023)
    level's motion ``dT_l``; the pose is composed coarse to fine ``T_l = dT_l @ T_{l-1}`` and the
    source is warped by it before the next, finer level (``refine_steps`` extra passes repeat the
    finest level with re-found neighbours).
+6. **Dense refinement.** ``dense_iterations`` weight-shared iterations at the finest level against
+   the *whole* voxelised target scan (``tgt_dense_xyz``, not the target's sample): each iteration
+   re-associates every source point with its nearest dense target point (k-d tree on CPU, blocked
+   distances on an accelerator; no gradient through the indices), the learned per-point weight
+   (``DenseWeight``: source features, residual, distance, normal agreement) times a distance gate
+   weighs the point-to-plane solve. Two independent samples of two scans share no points, so a
+   sample-to-sample objective has its minimum away from the truth; sample-to-dense does not.
+
+An initial pose ``T_init`` (e.g. the previous pair's motion: constant velocity) warps the source
+before the first level; the default is the identity.
 
 Convention (everyone relies on it): ``net(src_xyz, tgt_xyz, src_normals, tgt_normals)`` with
 ``src`` = the later frame ``j = i+1`` and ``tgt`` = the earlier frame ``i``; ``out["T"]`` is
@@ -36,6 +46,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from activelo_dist.model.loss import build_trees, nearest_neighbours
 from activelo_dist.model.solver import identity, rotate, solve_point_to_plane, transform
 
 
@@ -55,7 +66,11 @@ class NetParams:
     # Extra correspondence + solve passes at the finest / coarsest level (re-found neighbours, own weights).
     refine_steps: int = 0
     coarse_steps: int = 0
-    damping: float = 1e-3
+    # Weight-shared re-association + weighted point-to-plane iterations against the dense target.
+    dense_iterations: int = 8
+    # Dense correspondences farther than this (m) get no weight (as ICP's max correspondence distance).
+    dense_max_corr_m: float = 1.0
+    damping: float = 1e-6
     solver_iterations: int = 1
     normal_knn: int = 12
     # Initial softness of the geometric correspondence term per level (m), coarse -> fine.
@@ -338,6 +353,31 @@ class Correspondence(nn.Module):
         return q_hat, n_hat, w
 
 
+class DenseWeight(nn.Module):
+    """Per-point weight of a dense (hard nearest-neighbour) correspondence, shared by every iteration.
+
+    Inputs: the source point's finest-level feature, the point-to-plane residual, the distance to
+    the neighbour, the agreement of source and target normals, the range of the point and the
+    iteration's progress ``k / K``. ``-> w [B, n]`` in (0, 1).
+    """
+
+    IN = 5
+
+    def __init__(self, feature_dim: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(feature_dim + self.IN, feature_dim), nn.ReLU(), nn.Linear(feature_dim, 1))
+
+    def forward(self, f_src, p_src, n_src, q, n_q, progress: float) -> torch.Tensor:
+        d = q - p_src
+        plane = (d * n_q).sum(-1, keepdim=True).abs()
+        dist = d.norm(dim=-1, keepdim=True)
+        agree = (n_src * n_q).sum(-1, keepdim=True)
+        rng = p_src.norm(dim=-1, keepdim=True) / 50.0
+        prog = torch.full_like(plane, float(progress))
+        x = torch.cat([f_src, plane * 10.0, dist * 2.0, agree, rng, prog], -1)  # [B, n, F + 5]
+        return torch.sigmoid(self.mlp(x))[..., 0]
+
+
 # ---------------------------------------------------------------------------------------------
 # the network
 # ---------------------------------------------------------------------------------------------
@@ -352,6 +392,7 @@ class OdometryNet(nn.Module):
         # once, the finest refine_steps more times.
         self.step_levels = [0] * p.coarse_steps + list(range(L)) + [L - 1] * p.refine_steps
         self.corr = nn.ModuleList([Correspondence(p.feature_dim, sig[lv]) for lv in self.step_levels])
+        self.dense = DenseWeight(p.feature_dim) if p.dense_iterations > 0 else None
 
     def config(self) -> dict:
         return asdict(self.params)
@@ -364,18 +405,28 @@ class OdometryNet(nn.Module):
         tgt_normals: torch.Tensor | None = None,
         src_graphs: dict | None = None,
         tgt_graphs: dict | None = None,
+        tgt_dense_xyz: torch.Tensor | None = None,
+        tgt_dense_normals: torch.Tensor | None = None,
+        tgt_trees: list | None = None,
+        T_init: torch.Tensor | None = None,
     ) -> dict:
         """``src`` = later frame j, ``tgt`` = earlier frame i (``[B, N, 3]`` or ``[N, 3]``).
 
         ``out["T"] [B, 4, 4] float64`` = ``T_tgt_src``; ``out["levels"]`` the cumulative pose after each
-        level (coarse -> fine, last = ``T``); ``weights``/``src_levels`` per level for the loss.
-        Graphs (``pyramid_graphs`` + ``collate_graphs``) are optional; without them they are built here.
+        level and dense iteration (coarse -> fine, last = ``T``); ``weights``/``src_levels`` per level
+        for the loss. Graphs (``pyramid_graphs`` + ``collate_graphs``) are optional; without them they
+        are built here. ``tgt_dense_xyz/normals [B, M, 3]``: the dense target (default: the target
+        sample itself); ``tgt_trees``: k-d trees of it (CPU; built here when absent); ``T_init
+        [B, 4, 4]``: the starting pose (default identity).
         """
         p = self.params
         if src_xyz.dim() == 2:
             src_xyz, tgt_xyz = src_xyz[None], tgt_xyz[None]
             src_normals = None if src_normals is None else src_normals[None]
             tgt_normals = None if tgt_normals is None else tgt_normals[None]
+            tgt_dense_xyz = None if tgt_dense_xyz is None else tgt_dense_xyz[None]
+            tgt_dense_normals = None if tgt_dense_normals is None else tgt_dense_normals[None]
+            T_init = None if T_init is None or T_init.dim() == 3 else T_init[None]
         src_xyz = src_xyz.float()
         tgt_xyz = tgt_xyz.float()
         src_normals = estimate_normals(src_xyz, p.normal_knn) if src_normals is None else src_normals.float()
@@ -401,7 +452,7 @@ class OdometryNet(nn.Module):
         else:
             fs, ft = self.encoder(ps, ns, src_graphs), self.encoder(pt, nt, tgt_graphs)
 
-        T = identity(B, device=dev)  # T_tgt_src so far, float64
+        T = identity(B, device=dev) if T_init is None else T_init.to(dev).double()  # T_tgt_src so far
         levels, weights = [], []
         src_used = []
         for step, lv in enumerate(self.step_levels):
@@ -415,6 +466,31 @@ class OdometryNet(nn.Module):
             levels.append(T)
             weights.append(w)
             src_used.append(ps[lv])
+
+        # 6. dense refinement: hard nearest neighbours in the whole target, learned weights (shared)
+        if tgt_dense_xyz is None:
+            tgt_dense_xyz, tgt_dense_normals = tgt_xyz, tgt_normals
+        else:
+            tgt_dense_xyz = tgt_dense_xyz.float()
+            tgt_dense_normals = estimate_normals(tgt_dense_xyz, p.normal_knn) if tgt_dense_normals is None else tgt_dense_normals.float()
+        if tgt_trees is None and dev.type == "cpu":
+            tgt_trees = build_trees(tgt_dense_xyz)
+        K = p.dense_iterations if self.dense is not None else 0
+        p_fine, n_fine, f_fine = ps[-1], ns[-1], fs[-1]
+        for it in range(K):
+            ps_w = transform(T, p_fine)
+            ns_w = rotate(T, n_fine)
+            idx, dist = nearest_neighbours(ps_w.detach(), tgt_dense_xyz, tgt_trees)
+            q = gather_points(tgt_dense_xyz, idx)  # [B, n, 3]
+            n_q = gather_points(tgt_dense_normals, idx)
+            w = self.dense(f_fine, ps_w, ns_w, q, n_q, it / max(1, K))
+            w_solve = w * (dist <= p.dense_max_corr_m).to(w.dtype)
+            dT = solve_point_to_plane(ps_w, q, n_q, w_solve, p.damping, 1)
+            T = dT @ T
+        if K:  # the refined pose is the finest "level" the loss sees
+            levels.append(T)
+            weights.append(w)
+            src_used.append(p_fine)
         return {
             "T": T,
             "levels": levels,
@@ -422,4 +498,7 @@ class OdometryNet(nn.Module):
             "src_levels": src_used,
             "src_normals": src_normals,
             "tgt_normals": tgt_normals,
+            "tgt_dense_xyz": tgt_dense_xyz,
+            "tgt_dense_normals": tgt_dense_normals,
+            "tgt_trees": tgt_trees,
         }

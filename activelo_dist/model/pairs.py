@@ -90,6 +90,26 @@ def training_pairs(
     return out
 
 
+def pad_stack(arrays: list[np.ndarray]) -> np.ndarray:
+    """Stack ``[M_b, C]`` arrays of different lengths into ``[B, max M, C]``, padding each by repeating
+    its own first rows (harmless for nearest-neighbour search: a repeated point is the same point)."""
+    m = max(len(a) for a in arrays)
+    return np.stack([a if len(a) == m else np.concatenate([a, np.resize(a, (m - len(a), a.shape[1]))]) for a in arrays])
+
+
+def dense_batch(tgt: list[dict], device=None) -> dict:
+    """``tgt_dense_xyz/normals [B, M, 3]`` and ``tgt_trees`` of prepared target scans (empty without dense)."""
+    if not tgt or any("dense_xyz" not in x for x in tgt):
+        return {}
+    out = {
+        "tgt_dense_xyz": torch.from_numpy(pad_stack([x["dense_xyz"] for x in tgt])).to(device),
+        "tgt_dense_normals": torch.from_numpy(pad_stack([x["dense_normals"] for x in tgt])).to(device),
+    }
+    if device is None or torch.device(device).type == "cpu":
+        out["tgt_trees"] = [x["tree"] for x in tgt] if all("tree" in x for x in tgt) else None
+    return out
+
+
 class PairLoader:
     """Rows of pairs -> a batch of tensors for the net; an LRU memory cache of prepared scans."""
 
@@ -113,6 +133,12 @@ class PairLoader:
         s = self.cache.get(root, sequence_id, frame)
         item = {"xyz": s["xyz"], "normals": s["normals"], "graphs": pyramid_graphs(s["xyz"], self.net_params)}
         size = s["xyz"].nbytes * 2 + sum(a.nbytes for v in item["graphs"].values() for a in v)
+        if "dense_xyz" in s:  # the dense target and its k-d tree (built once per scan)
+            from scipy.spatial import cKDTree
+
+            item["dense_xyz"], item["dense_normals"] = s["dense_xyz"], s["dense_normals"]
+            item["tree"] = cKDTree(s["dense_xyz"])
+            size += s["dense_xyz"].nbytes * 4
         if size <= self.memory_bytes:
             self._mem[key] = item
             self._bytes += size
@@ -133,6 +159,7 @@ class PairLoader:
             "src_graphs": collate_graphs([x["graphs"] for x in src], device),
             "tgt_graphs": collate_graphs([x["graphs"] for x in tgt], device),
         }
+        out.update(dense_batch(tgt, device))
         if T_gt is not None:
             T = np.asarray(np.stack([np.asarray(t, dtype=np.float64) for t in T_gt])).reshape(-1, 4, 4)
             out["T_gt"] = torch.from_numpy(T).to(device) if np.isfinite(T).all() else None

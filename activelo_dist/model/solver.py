@@ -10,9 +10,18 @@ Linearising ``R ~ I + [omega]_x`` gives the residual
 ``r_i = n_i . (p_i - q_i) + (p_i x n_i) . omega + n_i . t``, so with ``J_i = [p_i x n_i, n_i]``
 and ``b_i = n_i . (q_i - p_i)`` the update ``xi = (omega, t)`` solves the damped 6x6 system
 
-    (J^T W J + lambda * mean(diag(J^T W J)) * I) xi = J^T W b
+    (J^T W J + lambda * diag(J^T W J)) xi = J^T W b                          (Marquardt damping)
 
-and ``T = [exp(omega) | t]``. Everything is batched (``[B, ...]``), differentiable (``linalg.solve``)
+and ``T = [exp(omega) | t]``. The points are first centred on their weighted centroid ``c`` (the
+step is solved for ``p - c`` and mapped back), so the rotation block of ``J^T W J`` is not
+inflated by the lever arm of the whole cloud, and the damping is scaled per unknown by its own
+diagonal entry: a well-constrained direction is biased by a factor ``1 / (1 + lambda)`` at most
+(``lambda = 1e-6`` by default: sub-micrometre at metres of motion), while a direction the
+geometry does not constrain (a corridor's axis) gets a finite, near-zero step instead of a
+division by zero. A damping proportional to ``mean(diag)`` (as in plain Levenberg) would be
+dominated by the rotation entries (lever arms of tens of metres) and shrink every translation
+step. Each step is finally capped to ``max_step_m`` / ``max_step_rad`` (scaled as a whole, so its
+direction is kept) against wild updates from bad correspondences. Everything is batched (``[B, ...]``), differentiable (``linalg.solve``)
 and done in float64, so gradients flow to the weights, the correspondences and the normals.
 Several Gauss-Newton iterations re-linearise around the current estimate with the same
 correspondences; on noiseless correspondences they converge to the exact motion.
@@ -78,7 +87,9 @@ def point_to_plane_step(
     tgt: torch.Tensor,
     normals: torch.Tensor,
     weights: torch.Tensor | None = None,
-    damping: float = 1e-3,
+    damping: float = 1e-6,
+    max_step_m: float = 5.0,
+    max_step_rad: float = 0.5,
 ) -> torch.Tensor:
     """One damped Gauss-Newton step. ``src, tgt, normals [B, n, 3]``, ``weights [B, n]`` -> ``dT [B, 4, 4]``
     such that ``dT @ src`` is closer to ``tgt`` along ``normals``."""
@@ -86,20 +97,36 @@ def point_to_plane_step(
     q = tgt.double()
     n = normals.double()
     w = torch.ones(p.shape[:2], dtype=p.dtype, device=p.device) if weights is None else weights.double()
-    J = torch.cat([torch.cross(p, n, dim=-1), n], dim=-1)  # [B, n, 6]  d r / d (omega, t)
-    b = ((q - p) * n).sum(-1)  # [B, n]  n . (q - p)
+    # Centre on the weighted centroid c (a constant: no gradient needed through it).
+    with torch.no_grad():
+        c = (w[..., None] * p).sum(1) / w.sum(1).clamp_min(1e-12)[:, None]  # [B, 3]
+    pc = p - c[:, None]
+    qc = q - c[:, None]
+    J = torch.cat([torch.cross(pc, n, dim=-1), n], dim=-1)  # [B, n, 6]  d r / d (omega, t)
+    b = ((qc - pc) * n).sum(-1)  # [B, n]  n . (q - p)
     Jw = J * w[..., None]
     A = Jw.transpose(1, 2) @ J  # [B, 6, 6]  J^T W J
     g = (Jw * b[..., None]).sum(1)  # [B, 6]     J^T W b
-    eye = torch.eye(6, dtype=A.dtype, device=A.device)
-    if damping > 0:
-        # Relative Levenberg damping, plus a tiny absolute floor for all-zero weights.
-        scale = torch.diagonal(A, dim1=-2, dim2=-1).mean(-1)[:, None, None]
-        A = A + (damping * scale + 1e-9) * eye
-    else:
-        A = A + 1e-12 * eye
-    xi = torch.linalg.solve(A, g[..., None])[..., 0]  # [B, 6]
-    return se3_from_twist(xi)
+    diag = torch.diagonal(A, dim1=-2, dim2=-1)  # [B, 6]
+    # Marquardt damping on each unknown's own scale, plus a tiny absolute floor (all-zero weights).
+    floor = 1e-9 * (1.0 + diag.detach().amax(-1, keepdim=True))
+    A = A + torch.diag_embed(max(float(damping), 0.0) * diag + floor)
+    xi = torch.linalg.solve(A, g[..., None])[..., 0]  # [B, 6] in centred coordinates
+    # Cap the step (whole-vector scaling keeps its direction).
+    with torch.no_grad():
+        s_rot = (xi[:, :3].norm(dim=-1) / max_step_rad).clamp_min(1.0)
+        s_tr = (xi[:, 3:].norm(dim=-1) / max_step_m).clamp_min(1.0)
+        s = torch.maximum(s_rot, s_tr)[:, None]
+    xi = xi / s
+    dTc = se3_from_twist(xi)  # motion of the centred points
+    # Back to the original frame: dT = Tr(c) dTc Tr(-c)  ->  R = Rc, t = tc + c - Rc c
+    R = dTc[:, :3, :3]
+    t = dTc[:, :3, 3] + c - (R @ c[..., None])[..., 0]
+    dT = torch.zeros_like(dTc)
+    dT[:, :3, :3] = R
+    dT[:, :3, 3] = t
+    dT[:, 3, 3] = 1.0
+    return dT
 
 
 def solve_point_to_plane(
@@ -107,15 +134,18 @@ def solve_point_to_plane(
     tgt: torch.Tensor,
     normals: torch.Tensor,
     weights: torch.Tensor | None = None,
-    damping: float = 1e-3,
+    damping: float = 1e-6,
     iterations: int = 1,
+    T_init: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Weighted point-to-plane alignment with fixed correspondences ``src[i] <-> tgt[i]``.
 
     ``-> T [B, 4, 4] float64`` mapping ``src`` onto ``tgt`` (composition of ``iterations`` steps).
     """
     T = identity(src.shape[0], device=src.device)
-    p = src
+    if T_init is not None:
+        T = T_init.double()
+    p = transform(T, src) if T_init is not None else src
     for _ in range(max(1, int(iterations))):
         dT = point_to_plane_step(p, tgt, normals, weights, damping)
         T = dT @ T

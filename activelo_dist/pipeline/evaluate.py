@@ -83,6 +83,7 @@ def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> dict:
         "preprocess": asdict(preprocess_params(cfg.preprocessing)),
         "batch_size": cfg.evaluation.batch_size,
         "point_columns": cfg.data.point_columns,
+        "init": cfg.model.init,
     }
 
 
@@ -131,7 +132,8 @@ def predict_poses(predictor: dict, root: str, sequence_id: str) -> np.ndarray:
         cache = ScanCache(predictor["cache_root"] or None, params, predictor["point_columns"])
         return np.asarray(predict_sequence(model, meta, root, sequence_id, cache,
                                            batch_size=predictor["batch_size"],
-                                           point_columns=predictor["point_columns"]), dtype=np.float64)
+                                           point_columns=predictor["point_columns"],
+                                           init=predictor.get("init", "constant_velocity")), dtype=np.float64)
     raise ConfigError(f"unknown predictor kind {predictor['kind']!r}; expected 'checkpoint', 'baseline' or 'files'")
 
 

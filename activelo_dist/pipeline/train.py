@@ -36,6 +36,7 @@ import torch
 from activelo_dist.config import Config
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
 from activelo_dist.errors import DataError, StorageError
+from activelo_dist.model.augment import augment_source, perturb
 from activelo_dist.model.infer import CHECKPOINT_FILE, read_checkpoint
 from activelo_dist.model.loss import LossParams, loss_params, odometry_loss
 from activelo_dist.model.net import NetParams, OdometryNet, model_params
@@ -59,10 +60,26 @@ def make_optimizer(model: torch.nn.Module, lr: float, betas) -> torch.optim.Opti
         return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(betas))
 
 
-def train_step(model, optimizer, batch: dict, lp: LossParams) -> dict:
-    out = model(
-        batch["src_xyz"], batch["tgt_xyz"], batch["src_normals"], batch["tgt_normals"], batch["src_graphs"], batch["tgt_graphs"]
+def forward_batch(model, batch: dict, T_init=None) -> dict:
+    return model(
+        batch["src_xyz"], batch["tgt_xyz"], batch["src_normals"], batch["tgt_normals"], batch["src_graphs"], batch["tgt_graphs"],
+        batch.get("tgt_dense_xyz"), batch.get("tgt_dense_normals"), batch.get("tgt_trees"), T_init,
     )
+
+
+def train_step(model, optimizer, batch: dict, lp: LossParams, aug: dict | None = None,
+               rng: np.random.Generator | None = None) -> dict:
+    """One optimizer step. ``aug`` (``TrainConfig`` keys ``aug_yaw_deg``, ``aug_translation_m``,
+    ``init_perturb_prob``, ``init_perturb_m``, ``init_perturb_deg``) turns on the source augmentation and
+    the perturbed starting poses of ``model/augment.py``; ``rng`` draws them."""
+    T_init = None
+    if aug and rng is not None:
+        batch = augment_source(batch, rng, aug.get("aug_yaw_deg", 0.0), aug.get("aug_translation_m", 0.0))
+        if rng.random() < aug.get("init_perturb_prob", 0.0):
+            with torch.no_grad():
+                T0 = forward_batch(model, batch)["T"]
+            T_init = perturb(T0, rng, aug.get("init_perturb_m", 0.1), aug.get("init_perturb_deg", 0.5))
+    out = forward_batch(model, batch, T_init)
     loss, stats = odometry_loss(out, batch["tgt_xyz"], lp, batch.get("T_gt"))
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
@@ -157,6 +174,7 @@ def train_loop_per_worker(config: dict) -> None:
         n_rows = len(columns["root"])
         # Same seed on every rank and resume: the order depends on (seed, global epoch, rank) only.
         order = np.random.default_rng([int(config["seed"]), global_epoch, rank]).permutation(n_rows)
+        aug_rng = np.random.default_rng([int(config["seed"]), global_epoch, rank, 1])  # augmentations, resumable
         t_compute = 0.0
         stats, sizes = [], []
         for s in range(0, n_rows, bs):
@@ -166,7 +184,7 @@ def train_loop_per_worker(config: dict) -> None:
                 list(columns["T_gt"][idx]), device,
             )
             tc = time.perf_counter()
-            stats.append(train_step(model, optimizer, batch, lp))
+            stats.append(train_step(model, optimizer, batch, lp, config.get("augment"), aug_rng))
             t_compute += time.perf_counter() - tc
             sizes.append(len(idx))
         epoch_s = time.perf_counter() - t0
@@ -310,6 +328,12 @@ def _mlflow_run(cfg: Config, run_name: str, mlflow_run_id: str | None) -> str | 
         return None
 
 
+def augment_params(train_cfg) -> dict:
+    """Factory: the augmentation keys of the ``train`` section (``train_step``'s ``aug``)."""
+    keys = ("aug_yaw_deg", "aug_translation_m", "init_perturb_prob", "init_perturb_m", "init_perturb_deg")
+    return {k: float(getattr(train_cfg, k)) for k in keys}
+
+
 def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlflow_run_id: str | None) -> dict:
     """The plain dict the worker builds everything from (picklable, no pydantic objects)."""
     cr = cache_root(cfg)
@@ -326,6 +350,7 @@ def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlf
         "lr_drop_epoch": cfg.train.lr_drop_epoch,
         "betas": list(cfg.train.betas),
         "seed": cfg.train.seed,
+        "augment": augment_params(cfg.train),
         "memory_cache_mb": cfg.train.memory_cache_mb,
         "target_epoch": int(target_epoch),
         "init_checkpoint": init_checkpoint,

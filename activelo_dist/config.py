@@ -171,6 +171,9 @@ class AISConfig(Section):
     # SRL residuals are truncated here (m): a point without counterpart costs this much.
     srl_max_residual_m: float = Field(0.5, gt=0)
     aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 16 (Sigma scale)
+    # PIL per pair relative to the augmentations' own variance (so it does not just measure speed;
+    # core/ais.normalised_inconsistency), or "none" for Eq. 16's raw variances.
+    pil_normalise: Literal["augmentation", "none"] = "augmentation"
     n_augmentations: int = Field(4, ge=2)
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)

@@ -186,3 +186,20 @@ def test_scoring_actor_killed_mid_job_scores_stay_complete(ray_local, snow_pair_
     got = score_sequences(cfg, str(net_checkpoint), catalog, ids, round_idx=1)
     assert not trigger.exists(), "the fault was not injected"
     assert got.equals(ref), (got.to_pydict(), ref.to_pydict())
+
+
+def test_normalised_pil_does_not_grow_with_speed():
+    """A model that ignores its input (constant output) has raw PIL ∝ speed² (Σ ∝ the predicted
+    motion); relative to the augmentations' own variance it is ~1 per term at every speed."""
+    raw, norm = [], []
+    for speed in (0.3, 1.0, 2.5):
+        T_true = small_pose(speed, 0.1 * speed, 0.02, 0.01, -0.01, 0.05)
+        src, tgt = _pair(T_true)
+
+        def constant(src, tgt, src_n, tgt_n, T=T_true):
+            return np.repeat(T[None], len(src), 0)
+
+        raw.append(score_pair(constant, src, tgt, "seq", 0, ScoreParams(n_augmentations=32, pil_normalise="none"))["pil"])
+        norm.append(score_pair(constant, src, tgt, "seq", 0, ScoreParams(n_augmentations=32))["pil"])
+    assert raw[2] > 20 * raw[0]
+    assert max(norm) < 3 * min(norm) and 0.5 < np.median(norm) < 4.0

@@ -101,6 +101,19 @@ def prediction_inconsistency(T_hat: np.ndarray) -> tuple[float, float, float]:
     return var_r + var_t, var_r, var_t
 
 
+def normalised_inconsistency(var_r: float, var_t: float, aug_std: np.ndarray) -> float:
+    """PIL relative to the augmentations: ``var_r / Σ σ_rot² + var_t / Σ σ_t²`` (unit-free).
+
+    With Σ proportional to the predicted motion (Eq. 16), the raw variances grow with the square
+    of the speed whatever the model does, so on their own they rank fast sequences first. Divided
+    by the variance of the augmentations themselves, 0 means perfectly consistent and ~1 per term
+    means as inconsistent as a model that ignores its input (its predictions then move exactly
+    with the augmentations): the measure of the model, not of the speed.
+    """
+    s = np.asarray(aug_std, dtype=np.float64)
+    return float(var_r / max(np.sum(s[3:] ** 2), 1e-18) + var_t / max(np.sum(s[:3] ** 2), 1e-18))
+
+
 def scene_reconstruction(abs_residuals: np.ndarray, max_residual: float = np.inf) -> float:
     """Eq. 11 as used here: mean absolute point-to-plane residual (m) of one pair, truncated."""
     r = np.asarray(abs_residuals, dtype=np.float64)

@@ -16,6 +16,8 @@ import numpy as np
 import torch
 
 from activelo_dist.core.ais import (
+    augmentation_std,
+    normalised_inconsistency,
     pair_seed,
     prediction_inconsistency,
     sample_augmentations,
@@ -25,8 +27,9 @@ from activelo_dist.core.ais import (
 
 logger = logging.getLogger(__name__)
 
-# predictor(src_xyz [B,N,3], tgt_xyz [B,N,3], src_normals [B,N,3], tgt_normals [B,N,3]) -> T_tgt_src [B,4,4]
-Predictor = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+# predictor(src_xyz [B,N,3], tgt_xyz [B,N,3], src_normals [B,N,3], tgt_normals [B,N,3]) -> T_tgt_src [B,4,4];
+# called with ``tgt_dense=[target scan dict] * B`` as well when the target scan has a dense cloud.
+Predictor = Callable[..., np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,9 @@ class ScoreParams:
     seed: int = 0
     round_idx: int = 0
     srl_max_residual_m: float = 0.5  # truncation of the point-to-plane residuals (core/ais.py)
+    # "augmentation": each variance divided by the variance the augmentations themselves have
+    # (core/ais.normalised_inconsistency), so PIL does not grow with speed; "none": Eq. 16 as is.
+    pil_normalise: str = "augmentation"
 
 
 def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -64,20 +70,30 @@ def score_pair(
     rng = pair_seed(params.seed, params.round_idx, sequence_id, pair_index)
     src_xyz, src_n = np.asarray(src["xyz"], np.float64), np.asarray(src["normals"], np.float64)
     tgt_xyz, tgt_n = np.asarray(tgt["xyz"], np.float64), np.asarray(tgt["normals"], np.float64)
+    dense = "dense_xyz" in tgt
+
+    def kw(b: int) -> dict:
+        return {"tgt_dense": [tgt] * b} if dense else {}
+
     # 1. prediction on the original pair; Σ for the augmentations comes from it (never from GT).
-    T_pred = predictor(src_xyz[None], tgt_xyz[None], src_n[None], tgt_n[None])[0]
-    # 2. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose.
-    srl = scene_reconstruction(point_to_plane_abs(src_xyz, tgt_xyz, tgt_n, T_pred), params.srl_max_residual_m)
+    T_pred = predictor(src_xyz[None], tgt_xyz[None], src_n[None], tgt_n[None], **kw(1))[0]
+    # 2. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose, against
+    #    the whole target cloud where there is one (a sample of it would add sub-sampling misses).
+    ref_xyz = np.asarray(tgt["dense_xyz"], np.float64) if dense else tgt_xyz
+    ref_n = np.asarray(tgt["dense_normals"], np.float64) if dense else tgt_n
+    srl = scene_reconstruction(point_to_plane_abs(src_xyz, ref_xyz, ref_n, T_pred), params.srl_max_residual_m)
     # 3. c augmentations of Q_{i+1} (Eq. 16), predicted in one batch, mapped back (Eq. 13).
     T_aug = sample_augmentations(T_pred, params.aug_scale, params.n_augmentations, rng)  # [c, 4, 4]
     R_aug = T_aug[:, :3, :3]
     src_aug = np.einsum("kij,nj->kni", R_aug, src_xyz) + T_aug[:, None, :3, 3]
     src_n_aug = np.einsum("kij,nj->kni", R_aug, src_n)
     c = len(T_aug)
-    pred_aug = predictor(src_aug, np.repeat(tgt_xyz[None], c, 0), src_n_aug, np.repeat(tgt_n[None], c, 0))
+    pred_aug = predictor(src_aug, np.repeat(tgt_xyz[None], c, 0), src_n_aug, np.repeat(tgt_n[None], c, 0), **kw(c))
     T_hat = unaugment(pred_aug, T_aug)
-    # 4. PIL (Eq. 14-16).
+    # 4. PIL (Eq. 14-16), optionally relative to the augmentations' own spread.
     pil, var_r, var_t = prediction_inconsistency(T_hat)
+    if params.pil_normalise == "augmentation":
+        pil = normalised_inconsistency(var_r, var_t, augmentation_std(T_pred, params.aug_scale))
     return {
         "sequence_id": sequence_id,
         "pair_index": int(pair_index),
@@ -89,12 +105,18 @@ def score_pair(
     }
 
 
+def with_tree(scan: dict) -> dict:
+    from activelo_dist.model.infer import with_tree as _with_tree
+
+    return _with_tree(scan)
+
+
 def model_predictor(model, device: str = "cpu") -> Predictor:
     """Wrap the odometry net as a numpy predictor."""
     from activelo_dist.model.infer import predict_pairs
 
-    def predict(src, tgt, src_n, tgt_n):
-        return predict_pairs(model, src, tgt, src_n, tgt_n)
+    def predict(src, tgt, src_n, tgt_n, tgt_dense=None):
+        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense)
 
     return predict
 
@@ -172,7 +194,7 @@ class PairScorer:
         out: dict[str, list] = {}
         for k in range(len(batch["sequence_id"])):
             root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])
-            tgt = self.cache.get(root, sid, int(batch["frame_i"][k]))
+            tgt = with_tree(self.cache.get(root, sid, int(batch["frame_i"][k])))
             src = self.cache.get(root, sid, int(batch["frame_j"][k]))
             row = score_pair(self.predictor, src, tgt, sid, int(batch["pair_index"][k]), self.params)
             for key, v in row.items():

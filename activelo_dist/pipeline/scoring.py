@@ -49,6 +49,7 @@ def scorer_kwargs(cfg: Config, checkpoint: str, round_idx: int, seed: int) -> di
             "seed": seed,
             "round_idx": round_idx,
             "srl_max_residual_m": cfg.ais.srl_max_residual_m,
+            "pil_normalise": cfg.ais.pil_normalise,
         },
         "torch_threads": 1,
         "point_columns": cfg.data.point_columns,

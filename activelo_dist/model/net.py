@@ -70,6 +70,9 @@ class NetParams:
     dense_iterations: int = 8
     # Dense correspondences farther than this (m) get no weight (as ICP's max correspondence distance).
     dense_max_corr_m: float = 1.0
+    # Inference stops the dense iterations once no pair's update exceeds these (training runs all).
+    dense_tol_m: float = 1e-4
+    dense_tol_rad: float = 1e-5
     damping: float = 1e-6
     solver_iterations: int = 1
     normal_knn: int = 12
@@ -353,6 +356,12 @@ class Correspondence(nn.Module):
         return q_hat, n_hat, w
 
 
+def _converged(dT: torch.Tensor, tol_m: float, tol_rad: float) -> bool:
+    """Every update of the batch ``dT [B, 4, 4]`` below ``tol_m`` in translation and ``tol_rad`` in angle."""
+    c = ((torch.diagonal(dT[:, :3, :3], dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
+    return bool((dT[:, :3, 3].norm(dim=-1) < tol_m).all() and (torch.arccos(c) < tol_rad).all())
+
+
 class DenseWeight(nn.Module):
     """Per-point weight of a dense (hard nearest-neighbour) correspondence, shared by every iteration.
 
@@ -487,6 +496,8 @@ class OdometryNet(nn.Module):
             w_solve = w * (dist <= p.dense_max_corr_m).to(w.dtype)
             dT = solve_point_to_plane(ps_w, q, n_q, w_solve, p.damping, 1)
             T = dT @ T
+            if not self.training and _converged(dT, p.dense_tol_m, p.dense_tol_rad):
+                break  # at inference: every pair moved less than the tolerance (as ICP stops)
         if K:  # the refined pose is the finest "level" the loss sees
             levels.append(T)
             weights.append(w)

@@ -7,7 +7,8 @@ first epoch excluded: it reads the scan cache and builds the pyramid graphs once
 - Ray Train (TorchTrainer, DDP/gloo) with 1 worker x 1 CPU and 2 workers x 1 CPU (pairs/s; plus
   the whole call's wall time including the trainer start)
 - ratio Ray-2-workers / plain-2-threads (the brief's target: >= 0.85) and Ray-1 / plain-1
-- inference pairs/s (``predict_pairs``, batch 8, 1 thread)
+- inference pairs/s as evaluation runs it (one pair at a time, constant-velocity start, dense
+  refinement, 1 thread), and the same net without the dense refinement (its cost)
 - peak memory per Ray worker (``resource.getrusage`` max RSS inside the worker)
 
 Usage::
@@ -85,7 +86,7 @@ def plain_pairs_per_s(cfg, rows: list[dict], epochs: int, threads: int) -> dict:
     from activelo_dist.model.loss import loss_params
     from activelo_dist.model.net import OdometryNet, model_params
     from activelo_dist.model.pairs import PairLoader
-    from activelo_dist.pipeline.train import make_optimizer, scan_cache, train_step
+    from activelo_dist.pipeline.train import augment_params, make_optimizer, scan_cache, train_step
 
     torch.set_num_threads(threads)
     torch.manual_seed(cfg.train.seed)
@@ -97,13 +98,15 @@ def plain_pairs_per_s(cfg, rows: list[dict], epochs: int, threads: int) -> dict:
     lp = loss_params(cfg.train)
     loader = PairLoader(scan_cache(cfg), params, cfg.train.memory_cache_mb)
     bs = cfg.train.batch_size
+    aug = augment_params(cfg.train)
     rates, losses = [], []
     for e in range(epochs):
         order = np.random.default_rng([cfg.train.seed, e, 0]).permutation(len(rows))
+        rng = np.random.default_rng([cfg.train.seed, e, 0, 1])
         t0 = time.perf_counter()
         for s in range(0, len(rows), bs):
             batch = loader.batch_from_rows([rows[i] for i in order[s : s + bs]])
-            losses.append(train_step(model, opt, batch, lp)["loss"])
+            losses.append(train_step(model, opt, batch, lp, aug, rng)["loss"])
         dt = time.perf_counter() - t0
         if e > 0:
             rates.append(len(rows) / dt)
@@ -111,28 +114,36 @@ def plain_pairs_per_s(cfg, rows: list[dict], epochs: int, threads: int) -> dict:
 
 
 def inference_pairs_per_s(cfg, rows: list[dict], repeats: int = 3) -> float:
+    """Pairs/s of inference as evaluation runs it: one pair after another, each starting from the
+    previous pair's motion (``model.init``), the target's k-d tree built once per scan, 1 thread."""
     import torch
 
-    from activelo_dist.model.infer import predict_pairs
+    from activelo_dist.model.infer import predict_pairs, with_tree
     from activelo_dist.model.net import build_model
-
-    torch.set_num_threads(1)
     from activelo_dist.pipeline.train import scan_cache
 
+    torch.set_num_threads(1)
     cache = scan_cache(cfg)
-    scans = [(cache.get(r["root"], r["sequence_id"], r["frame_src"]), cache.get(r["root"], r["sequence_id"], r["frame_tgt"]))
-             for r in rows[:64]]
+    pairs = [(cache.get(r["root"], r["sequence_id"], r["frame_src"]), cache.get(r["root"], r["sequence_id"], r["frame_tgt"]))
+             for r in rows[:48]]
     model = build_model(cfg.model).eval()
-    src = np.stack([a["xyz"] for a, _ in scans])
-    tgt = np.stack([b["xyz"] for _, b in scans])
-    ns = np.stack([a["normals"] for a, _ in scans])
-    nt = np.stack([b["normals"] for _, b in scans])
-    predict_pairs(model, src[:8], tgt[:8], ns[:8], nt[:8])
+    cv = cfg.model.init == "constant_velocity"
+
+    def run():
+        T_last = None
+        for a, b in pairs:
+            b = with_tree(b)  # a new target scan: its tree is built once (as in predict_sequence)
+            dense = [b] if "dense_xyz" in b else None
+            T = predict_pairs(model, a["xyz"][None], b["xyz"][None], a["normals"][None], b["normals"][None], dense,
+                              T_last[None] if (cv and T_last is not None) else None,
+                              a["planarity"][None] if "planarity" in a else None)
+            T_last = T[0]
+
+    run()
     t0 = time.perf_counter()
     for _ in range(repeats):
-        for s in range(0, len(src), 8):
-            predict_pairs(model, src[s : s + 8], tgt[s : s + 8], ns[s : s + 8], nt[s : s + 8])
-    return repeats * len(src) / (time.perf_counter() - t0)
+        run()
+    return repeats * len(pairs) / (time.perf_counter() - t0)
 
 
 def ray_run(cfg, catalog, ids, epochs: int, workers: int, name: str) -> dict:
@@ -199,6 +210,12 @@ def main() -> None:
     out["ray_1worker"] = ray_run(cfg, catalog, ids, args.epochs, 1, "speed-1w")
     out["ray_2workers"] = ray_run(cfg, catalog, ids, args.epochs, 2, "speed-2w")
     out["inference_pairs_per_s"] = inference_pairs_per_s(cfg, rows)
+    # What the dense refinement costs: the same net without it (sample-to-sample levels only).
+    cfg0 = cfg.model_copy(deep=True)
+    cfg0.model.dense_iterations = 0
+    out["inference_no_refinement_pairs_per_s"] = inference_pairs_per_s(cfg0, rows)
+    for k in ("plain_1thread", "plain_2threads", "ray_1worker", "ray_2workers"):
+        out[f"train_{k}_pairs_per_s"] = out[k]["pairs_per_s"]
     out["ratio_ray2_over_plain2threads"] = out["ray_2workers"]["pairs_per_s"] / out["plain_2threads"]["pairs_per_s"]
     out["ratio_ray1_over_plain1thread"] = out["ray_1worker"]["pairs_per_s"] / out["plain_1thread"]["pairs_per_s"]
     out["ratio_ray2_over_plain1thread"] = out["ray_2workers"]["pairs_per_s"] / out["plain_1thread"]["pairs_per_s"]

@@ -291,14 +291,14 @@ def test_predict_sequence_integrates_consecutive_predictions(tmp_path):
     assert all("dense_xyz" in s for s in scans)  # the dense target comes with every cached scan
     rel = predict_pairs(model, np.stack([s["xyz"] for s in scans[1:]]), np.stack([s["xyz"] for s in scans[:-1]]),
                         np.stack([s["normals"] for s in scans[1:]]), np.stack([s["normals"] for s in scans[:-1]]),
-                        scans[:-1])
+                        scans[:-1], None, np.stack([s["planarity"] for s in scans[1:]]))
     np.testing.assert_allclose(se3_inverse(T_world[:-1]) @ T_world[1:], rel, atol=1e-6)
     # Constant velocity (the default): pair k starts from pair k-1's prediction, one pair at a time.
     T_cv = predict_sequence(model, meta, root, "s0", cache)
     rel_cv = se3_inverse(T_cv[:-1]) @ T_cv[1:]
     for k in range(1, 4):
         expect = predict_pairs(model, scans[k + 1]["xyz"][None], scans[k]["xyz"][None], scans[k + 1]["normals"][None],
-                               scans[k]["normals"][None], [scans[k]], rel_cv[k - 1][None])[0]
+                               scans[k]["normals"][None], [scans[k]], rel_cv[k - 1][None], scans[k + 1]["planarity"][None])[0]
         np.testing.assert_allclose(rel_cv[k], expect, atol=1e-6)
     # No cache: preprocessed in memory with the checkpoint's parameters -> the same trajectory.
     np.testing.assert_allclose(predict_sequence(model, meta, root, "s0", None), T_cv, atol=1e-6)

@@ -131,3 +131,31 @@ def test_evaluation_passes_constant_velocity_to_the_net(tmp_path, monkeypatch):
     cfg_id = load_config([], [f"storage.root={tmp_path}", "model.init=identity"])
     ev.predict_poses(ev.checkpoint_predictor(cfg_id, ck), str(tmp_path), "00")
     assert seen["init"] == "identity"
+
+
+def test_paper_scale_net_runs_forward_and_backward_on_cpu():
+    """configs/paper_scale.yaml's net (8192 points, 4 levels, 64 features) at batch 1 on CPU, with
+    a dense target: finite loss, gradients on every parameter (the GPU path is the same code)."""
+    from pathlib import Path
+
+    from activelo_dist.config import load_config
+    from activelo_dist.model.loss import loss_params, odometry_loss
+    from activelo_dist.model.net import build_model, estimate_normals
+
+    cfg = load_config([Path(__file__).resolve().parents[1] / "configs" / "paper_scale.yaml"])
+    assert cfg.preprocessing.n_points == 8192 and cfg.model.levels == 4
+    rng = np.random.default_rng(0)
+    world = world_scene(90, n=60000)
+    M = make_se3(euler_to_rotation([0.0, 0.0, 0.02]), [1.0, 0.0, 0.0])
+    tgt_dense = torch.tensor(scan_from(world, np.eye(4), 30000, 1)[None])
+    src = torch.tensor(scan_from(world, M, 8192, 2)[None])
+    tgt = tgt_dense[:, rng.choice(tgt_dense.shape[1], 8192, replace=False)]
+    torch.manual_seed(0)
+    net = build_model(cfg.model)
+    out = net(src, tgt, tgt_dense_xyz=tgt_dense, tgt_dense_normals=estimate_normals(tgt_dense))
+    loss, stats = odometry_loss(out, tgt, loss_params(cfg.train))
+    loss.backward()
+    assert torch.isfinite(loss)
+    missing = [n for n, p in net.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing, missing
+    assert float(np.linalg.norm(out["T"][0, :3, 3].detach().numpy() - M[:3, 3])) < 0.2

@@ -16,8 +16,9 @@ Per scan, in order (each a function below):
                        its source sample against this cloud at the finest level and in the loss, so
                        that two independent samples never have to meet (docs/model.md)
 
-``preprocess_scan`` returns ``{"xyz": [N, 3] float32, "normals": [N, 3] float32}`` plus
-``"dense_xyz", "dense_normals" [M, 3] float32`` when the dense target is on. ``ScanCache`` stores it
+``preprocess_scan`` returns ``{"xyz": [N, 3] float32, "normals": [N, 3] float32, "planarity": [N]}`` plus
+``"dense_xyz", "dense_normals" [M, 3], "dense_planarity" [M]`` (float32) when the dense target is on.
+Planarity (``estimate_normals``) tells a real surface from a single ring or an isolated echo. ``ScanCache`` stores it
 under ``<cache_root>/<params hash>/<root tag>/<sequence_id>/<frame:06d>.npz`` (written atomically;
 the scan file's size and mtime are kept and checked, so a rewritten scan is recomputed).
 """
@@ -40,7 +41,7 @@ from activelo_dist.errors import DataError, StorageError
 logger = logging.getLogger(__name__)
 
 # Bump when the algorithm changes in a way the parameters do not capture (invalidates caches).
-PREPROCESS_VERSION = 2
+PREPROCESS_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -102,13 +103,18 @@ def voxel_downsample(xyz: np.ndarray, voxel_size_m: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(voxel_size_m).points)
 
 
-def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
+def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_nn: int,
+                     return_planarity: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """PCA normals at ``query [n, 3]`` from the neighbourhood in ``cloud [M, 3]`` (the ``max_nn``
     nearest points within ``radius_m``, as open3d's ``KDTreeSearchParamHybrid``), oriented towards
     the sensor at the origin. ``-> [n, 3]``.
 
     Only the sampled points need normals, so this runs on ``n_points`` queries instead of the whole
     voxel cloud (~10x faster than open3d's all-points estimate on a KITTI scan, same normals).
+
+    ``return_planarity``: also ``(λ2 − λ1) / λ3 [n]`` of the neighbourhood covariance (eigenvalues
+    λ1 <= λ2 <= λ3): ~1 on a plane, ~0 on a line (a single scan ring, where the normal is not
+    defined) and in a blob, 0 where fewer than 3 neighbours exist (an isolated echo, e.g. a flake).
     """
     from scipy.spatial import cKDTree
 
@@ -123,7 +129,7 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     mean = (nb * w).sum(1) / cnt
     c = (nb - mean[:, None]) * w
     cov = np.einsum("nki,nkj->nij", c, c) / cnt[..., None]
-    _, evecs = np.linalg.eigh(cov)
+    evals, evecs = np.linalg.eigh(cov)
     n = evecs[:, :, 0]  # eigenvector of the smallest eigenvalue
     n = np.where(((n * query).sum(1) > 0)[:, None], -n, n)  # towards the origin: n . (0 - p) > 0
     # Fewer than 3 neighbours: no plane; use the viewing direction instead.
@@ -131,7 +137,11 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     if bad.any():
         v = -query[bad]
         n[bad] = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
-    return n
+    if not return_planarity:
+        return n
+    ev = np.maximum(evals, 0.0)
+    planarity = np.where(bad, 0.0, (ev[:, 1] - ev[:, 0]) / np.maximum(ev[:, 2], 1e-12))
+    return n, np.clip(planarity, 0.0, 1.0)
 
 
 def sample_fixed(n_available: int, n_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -173,12 +183,14 @@ def preprocess_scan(
     cloud = voxel_downsample(xyz, voxel_size_m)  # [M, 3]
     rng = np.random.default_rng(seed)
     sel = cloud[sample_fixed(len(cloud), int(n_points), rng)]
-    normals = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn)
-    out = {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32)}
+    normals, planarity = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn, return_planarity=True)
+    out = {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32), "planarity": planarity.astype(np.float32)}
     if dense_max_points > 0:
         dense = cloud if len(cloud) <= dense_max_points else cloud[np.sort(rng.choice(len(cloud), int(dense_max_points), replace=False))]
+        dn, dp = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn, return_planarity=True)
         out["dense_xyz"] = dense.astype(np.float32)
-        out["dense_normals"] = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn).astype(np.float32)
+        out["dense_normals"] = dn.astype(np.float32)
+        out["dense_planarity"] = dp.astype(np.float32)
     return out
 
 

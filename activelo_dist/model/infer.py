@@ -48,6 +48,23 @@ def read_checkpoint(path: str | Path) -> dict:
     return ckpt
 
 
+def export_checkpoint(path: str | Path, out: str | Path, extra: dict | None = None) -> Path:
+    """Write a small, shippable copy of a training checkpoint: weights, model config, preprocessing,
+    global epoch and history only (no optimizer state), plus ``extra`` plain metadata (how it was
+    trained). Written to a temporary name and renamed."""
+    ckpt = read_checkpoint(path)
+    keep = {k: ckpt[k] for k in ("model_state", "model_config", "preprocess", "global_epoch", "history") if k in ckpt}
+    keep["model_state"] = {k: v.detach().clone().contiguous() for k, v in keep["model_state"].items()}
+    if extra:
+        keep["about"] = dict(extra)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    torch.save(keep, tmp)
+    tmp.replace(out)
+    return out
+
+
 def load_checkpoint(path: str | Path) -> tuple[OdometryNet, dict]:
     """``(model in eval mode on CPU, meta)``; meta holds everything but the weights and optimizer."""
     ckpt = read_checkpoint(path)
@@ -73,11 +90,13 @@ def predict_pairs(
     tgt_normals: np.ndarray | None = None,
     tgt_dense: list[dict] | None = None,
     T_init: np.ndarray | None = None,
+    src_planarity: np.ndarray | None = None,
 ) -> np.ndarray:
     """``T_tgt_src [B, 4, 4] float64`` for ``src_batch, tgt_batch [B, N, 3]`` (normals optional: PCA inside).
 
     ``tgt_dense``: per pair the prepared target scan (``dense_xyz``, ``dense_normals``, optionally its
-    k-d ``tree``) to refine against; ``T_init [B, 4, 4]``: starting poses (default identity).
+    k-d ``tree``, ``dense_planarity``) to refine against; ``T_init [B, 4, 4]``: starting poses (default
+    identity); ``src_planarity [B, N]``: the source points' planarity from preprocessing.
     """
     from activelo_dist.model.pairs import dense_batch
 
@@ -92,13 +111,15 @@ def predict_pairs(
     model.eval()
     out = model(t(src_batch), t(tgt_batch), t(src_normals), t(tgt_normals),
                 tgt_dense_xyz=dense.get("tgt_dense_xyz"), tgt_dense_normals=dense.get("tgt_dense_normals"),
-                tgt_trees=dense.get("tgt_trees"), T_init=T0)
+                tgt_trees=dense.get("tgt_trees"), T_init=T0, src_planarity=t(src_planarity),
+                tgt_dense_planarity=dense.get("tgt_dense_planarity"))
     model.train(was_training)
     return out["T"].double().cpu().numpy()
 
 
 def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_normals=None, tgt_normals=None,
-                 tgt_dense: dict | None = None, T_init: np.ndarray | None = None) -> np.ndarray:
+                 tgt_dense: dict | None = None, T_init: np.ndarray | None = None,
+                 src_planarity: np.ndarray | None = None) -> np.ndarray:
     """``T_tgt_src (4, 4)`` of one pair ``src, tgt [N, 3]``."""
     return predict_pairs(
         model,
@@ -108,6 +129,7 @@ def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_norma
         None if tgt_normals is None else np.asarray(tgt_normals)[None],
         None if tgt_dense is None else [tgt_dense],
         None if T_init is None else np.asarray(T_init)[None],
+        None if src_planarity is None else np.asarray(src_planarity)[None],
     )[0]
 
 
@@ -168,6 +190,7 @@ def predict_sequence(
             np.stack([c["normals"] for c in tgts]),
             tgts if all("dense_xyz" in c for c in tgts) else None,
             T_init,
+            np.stack([c["planarity"] for c in chunk]) if all("planarity" in c for c in chunk) else None,
         )
         rel.append(T)
         T_last = T[-1]

@@ -356,34 +356,37 @@ class Correspondence(nn.Module):
         return q_hat, n_hat, w
 
 
-def _converged(dT: torch.Tensor, tol_m: float, tol_rad: float) -> bool:
-    """Every update of the batch ``dT [B, 4, 4]`` below ``tol_m`` in translation and ``tol_rad`` in angle."""
+def _small(dT: torch.Tensor, tol_m: float, tol_rad: float) -> torch.Tensor:
+    """``[B]`` bool: the update ``dT [B, 4, 4]`` is below ``tol_m`` in translation and ``tol_rad`` in angle."""
     c = ((torch.diagonal(dT[:, :3, :3], dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
-    return bool((dT[:, :3, 3].norm(dim=-1) < tol_m).all() and (torch.arccos(c) < tol_rad).all())
+    return (dT[:, :3, 3].norm(dim=-1) < tol_m) & (torch.arccos(c) < tol_rad)
 
 
 class DenseWeight(nn.Module):
     """Per-point weight of a dense (hard nearest-neighbour) correspondence, shared by every iteration.
 
     Inputs: the source point's finest-level feature, the point-to-plane residual, the distance to
-    the neighbour, the agreement of source and target normals, the range of the point and the
+    the neighbour, the agreement of source and target normals, the range of the point, the
+    planarity of the source point's and of the target point's neighbourhoods (preprocessing: ~1
+    on a surface, ~0 on a single ring or an isolated echo such as a snow flake) and the
     iteration's progress ``k / K``. ``-> w [B, n]`` in (0, 1).
     """
 
-    IN = 5
+    IN = 7
 
     def __init__(self, feature_dim: int):
         super().__init__()
         self.mlp = nn.Sequential(nn.Linear(feature_dim + self.IN, feature_dim), nn.ReLU(), nn.Linear(feature_dim, 1))
 
-    def forward(self, f_src, p_src, n_src, q, n_q, progress: float) -> torch.Tensor:
+    def forward(self, f_src, p_src, n_src, q, n_q, plan_src, plan_q, progress: float) -> torch.Tensor:
         d = q - p_src
         plane = (d * n_q).sum(-1, keepdim=True).abs()
         dist = d.norm(dim=-1, keepdim=True)
         agree = (n_src * n_q).sum(-1, keepdim=True)
         rng = p_src.norm(dim=-1, keepdim=True) / 50.0
         prog = torch.full_like(plane, float(progress))
-        x = torch.cat([f_src, plane * 10.0, dist * 2.0, agree, rng, prog], -1)  # [B, n, F + 5]
+        x = torch.cat([f_src, plane * 10.0, dist * 2.0, agree, rng, plan_src[..., None], plan_q[..., None], prog],
+                      -1)  # [B, n, F + 7]
         return torch.sigmoid(self.mlp(x))[..., 0]
 
 
@@ -418,6 +421,8 @@ class OdometryNet(nn.Module):
         tgt_dense_normals: torch.Tensor | None = None,
         tgt_trees: list | None = None,
         T_init: torch.Tensor | None = None,
+        src_planarity: torch.Tensor | None = None,
+        tgt_dense_planarity: torch.Tensor | None = None,
     ) -> dict:
         """``src`` = later frame j, ``tgt`` = earlier frame i (``[B, N, 3]`` or ``[N, 3]``).
 
@@ -426,7 +431,8 @@ class OdometryNet(nn.Module):
         for the loss. Graphs (``pyramid_graphs`` + ``collate_graphs``) are optional; without them they
         are built here. ``tgt_dense_xyz/normals [B, M, 3]``: the dense target (default: the target
         sample itself); ``tgt_trees``: k-d trees of it (CPU; built here when absent); ``T_init
-        [B, 4, 4]``: the starting pose (default identity).
+        [B, 4, 4]``: the starting pose (default identity); ``src_planarity [B, N]`` /
+        ``tgt_dense_planarity [B, M]``: neighbourhood planarity from preprocessing (default 1).
         """
         p = self.params
         if src_xyz.dim() == 2:
@@ -435,6 +441,8 @@ class OdometryNet(nn.Module):
             tgt_normals = None if tgt_normals is None else tgt_normals[None]
             tgt_dense_xyz = None if tgt_dense_xyz is None else tgt_dense_xyz[None]
             tgt_dense_normals = None if tgt_dense_normals is None else tgt_dense_normals[None]
+            src_planarity = None if src_planarity is None else src_planarity[None]
+            tgt_dense_planarity = None if tgt_dense_planarity is None else tgt_dense_planarity[None]
             T_init = None if T_init is None or T_init.dim() == 3 else T_init[None]
         src_xyz = src_xyz.float()
         tgt_xyz = tgt_xyz.float()
@@ -479,6 +487,7 @@ class OdometryNet(nn.Module):
         # 6. dense refinement: hard nearest neighbours in the whole target, learned weights (shared)
         if tgt_dense_xyz is None:
             tgt_dense_xyz, tgt_dense_normals = tgt_xyz, tgt_normals
+            tgt_dense_planarity = None
         else:
             tgt_dense_xyz = tgt_dense_xyz.float()
             tgt_dense_normals = estimate_normals(tgt_dense_xyz, p.normal_knn) if tgt_dense_normals is None else tgt_dense_normals.float()
@@ -486,18 +495,29 @@ class OdometryNet(nn.Module):
             tgt_trees = build_trees(tgt_dense_xyz)
         K = p.dense_iterations if self.dense is not None else 0
         p_fine, n_fine, f_fine = ps[-1], ns[-1], fs[-1]
+        ones = torch.ones(B, p_fine.shape[1], dtype=p_fine.dtype, device=dev)
+        plan_src = ones if src_planarity is None else src_planarity.float()[:, i_s[-1]]
+        plan_tgt = None if tgt_dense_planarity is None else tgt_dense_planarity.float()
+        active = torch.ones(B, dtype=torch.bool, device=dev)
         for it in range(K):
             ps_w = transform(T, p_fine)
             ns_w = rotate(T, n_fine)
             idx, dist = nearest_neighbours(ps_w.detach(), tgt_dense_xyz, tgt_trees)
             q = gather_points(tgt_dense_xyz, idx)  # [B, n, 3]
             n_q = gather_points(tgt_dense_normals, idx)
-            w = self.dense(f_fine, ps_w, ns_w, q, n_q, it / max(1, K))
-            w_solve = w * (dist <= p.dense_max_corr_m).to(w.dtype)
+            plan_q = ones if plan_tgt is None else torch.gather(plan_tgt, 1, idx)
+            w = self.dense(f_fine, ps_w, ns_w, q, n_q, plan_src, plan_q, it / max(1, K))
+            # learned weight x the target's planarity (a ring or a lone echo defines no plane) x gate
+            w_solve = w * plan_q * (dist <= p.dense_max_corr_m).to(w.dtype)
             dT = solve_point_to_plane(ps_w, q, n_q, w_solve, p.damping, 1)
+            if not self.training:
+                # at inference a pair stops once its update is below the tolerance (as ICP stops);
+                # per pair, so a result never depends on the batch it came in
+                dT = torch.where(active[:, None, None], dT, torch.eye(4, dtype=dT.dtype, device=dev))
+                active = active & ~_small(dT, p.dense_tol_m, p.dense_tol_rad)
             T = dT @ T
-            if not self.training and _converged(dT, p.dense_tol_m, p.dense_tol_rad):
-                break  # at inference: every pair moved less than the tolerance (as ICP stops)
+            if not self.training and not bool(active.any()):
+                break
         if K:  # the refined pose is the finest "level" the loss sees
             levels.append(T)
             weights.append(w)

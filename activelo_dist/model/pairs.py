@@ -105,6 +105,8 @@ def dense_batch(tgt: list[dict], device=None) -> dict:
         "tgt_dense_xyz": torch.from_numpy(pad_stack([x["dense_xyz"] for x in tgt])).to(device),
         "tgt_dense_normals": torch.from_numpy(pad_stack([x["dense_normals"] for x in tgt])).to(device),
     }
+    if all("dense_planarity" in x for x in tgt):
+        out["tgt_dense_planarity"] = torch.from_numpy(pad_stack([x["dense_planarity"][:, None] for x in tgt])[..., 0]).to(device)
     if device is None or torch.device(device).type == "cpu":
         out["tgt_trees"] = [x["tree"] for x in tgt] if all("tree" in x for x in tgt) else None
     return out
@@ -132,11 +134,15 @@ class PairLoader:
         self.misses += 1
         s = self.cache.get(root, sequence_id, frame)
         item = {"xyz": s["xyz"], "normals": s["normals"], "graphs": pyramid_graphs(s["xyz"], self.net_params)}
+        if "planarity" in s:
+            item["planarity"] = s["planarity"]
         size = s["xyz"].nbytes * 2 + sum(a.nbytes for v in item["graphs"].values() for a in v)
         if "dense_xyz" in s:  # the dense target and its k-d tree (built once per scan)
             from scipy.spatial import cKDTree
 
             item["dense_xyz"], item["dense_normals"] = s["dense_xyz"], s["dense_normals"]
+            if "dense_planarity" in s:
+                item["dense_planarity"] = s["dense_planarity"]
             item["tree"] = cKDTree(s["dense_xyz"])
             size += s["dense_xyz"].nbytes * 4
         if size <= self.memory_bytes:
@@ -160,6 +166,8 @@ class PairLoader:
             "tgt_graphs": collate_graphs([x["graphs"] for x in tgt], device),
         }
         out.update(dense_batch(tgt, device))
+        if all("planarity" in x for x in src):
+            out["src_planarity"] = torch.from_numpy(np.stack([x["planarity"] for x in src])).to(device)
         if T_gt is not None:
             T = np.asarray(np.stack([np.asarray(t, dtype=np.float64) for t in T_gt])).reshape(-1, 4, 4)
             out["T_gt"] = torch.from_numpy(T).to(device) if np.isfinite(T).all() else None

@@ -73,7 +73,10 @@ def score_pair(
     dense = "dense_xyz" in tgt
 
     def kw(b: int) -> dict:
-        return {"tgt_dense": [tgt] * b} if dense else {}
+        out = {"tgt_dense": [tgt] * b} if dense else {}
+        if "planarity" in src:  # invariant to the rigid augmentations
+            out["src_planarity"] = np.repeat(np.asarray(src["planarity"])[None], b, 0)
+        return out
 
     # 1. prediction on the original pair; Σ for the augmentations comes from it (never from GT).
     T_pred = predictor(src_xyz[None], tgt_xyz[None], src_n[None], tgt_n[None], **kw(1))[0]
@@ -115,8 +118,8 @@ def model_predictor(model, device: str = "cpu") -> Predictor:
     """Wrap the odometry net as a numpy predictor."""
     from activelo_dist.model.infer import predict_pairs
 
-    def predict(src, tgt, src_n, tgt_n, tgt_dense=None):
-        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense)
+    def predict(src, tgt, src_n, tgt_n, tgt_dense=None, src_planarity=None):
+        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense, None, src_planarity)
 
     return predict
 

@@ -64,6 +64,7 @@ def forward_batch(model, batch: dict, T_init=None) -> dict:
     return model(
         batch["src_xyz"], batch["tgt_xyz"], batch["src_normals"], batch["tgt_normals"], batch["src_graphs"], batch["tgt_graphs"],
         batch.get("tgt_dense_xyz"), batch.get("tgt_dense_normals"), batch.get("tgt_trees"), T_init,
+        batch.get("src_planarity"), batch.get("tgt_dense_planarity"),
     )
 
 

@@ -166,7 +166,8 @@ class AISConfig(Section):
     h: int = Field(5, ge=1)
     srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
     pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
-    # Divide SRL (m) and PIL (rad^2 + m^2) by their round medians before weighting (core/ais.py).
+    # Divide SRL (m) by its round median before weighting (core/ais.py); PIL too when it is the raw
+    # rad^2 + m^2 variance (pil_normalise: none); the augmentation-relative PIL is unit-free already.
     normalise: bool = True
     # SRL residuals are truncated here (m): a point without counterpart costs this much.
     srl_max_residual_m: float = Field(0.5, gt=0)

@@ -6,7 +6,10 @@ per sequence, the AIS defaults otherwise), then reports:
 - Spearman correlation of each sequence's raw PIL and normalised PIL with its mean predicted
   speed (|t| per frame): raw PIL with Σ ∝ the motion grows with speed² whatever the model does;
 - how many of the top-h sequences picked by SRL alone and by PIL alone are also picked by
-  SRL + PIL (Eq. 17 with median normalisation), for h = 5 and 10.
+  SRL + PIL (Eq. 17 as the loop computes it: SRL over its median + the unit-free PIL), for h = 5
+  and 10, and the same with the raw PIL (both over their medians);
+- the share of sequences whose PIL is below 1e-3 (the net gives the same pose under every
+  augmentation).
 
     python benchmarks/ais_terms.py --catalog POOL/catalog.parquet --checkpoint models/synthetic-benchmark.pt [--max-pairs 8]
 
@@ -74,7 +77,7 @@ def main() -> None:
         print(f"[{k + 1}/{len(rows)}] {r['sequence_id']}: SRL {red['srl']:.4f} m, PIL {red['pil']:.3f} "
               f"(raw {raw:.2e}), |t| {speed[-1]:.2f} m/frame", file=sys.stderr)
     srl, pil_n, pil_raw, speed = map(np.asarray, (srl, pil_n, pil_raw, speed))
-    comb = sequence_score(srl, pil_n, cfg.ais.srl_weight, cfg.ais.pil_weight, True)
+    comb = sequence_score(srl, pil_n, cfg.ais.srl_weight, cfg.ais.pil_weight, True, False)  # as the loop scores
     comb_raw = sequence_score(srl, pil_raw, cfg.ais.srl_weight, cfg.ais.pil_weight, True)
     res = {"sequences": len(ids), "pairs_per_sequence": args.max_pairs,
            "spearman_raw_pil_vs_speed": spearman(pil_raw, speed),
@@ -87,6 +90,7 @@ def main() -> None:
         res[f"top{h}_pil_in_combined"] = len(top(pil_n, h) & c)
         res[f"top{h}_srl_in_combined_with_raw_pil"] = len(top(srl, h) & top(comb_raw, h))
         res[f"top{h}_raw_pil_in_combined_with_raw_pil"] = len(top(pil_raw, h) & top(comb_raw, h))
+    res["share_pil_below_1e-3"] = float(np.mean(pil_n < 1e-3))
     res["top5_combined"] = [ids[i] for i in sorted(top(comb, 5))]
     print(json.dumps(res))
 

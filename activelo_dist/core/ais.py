@@ -127,17 +127,25 @@ def sequence_score(
     srl_weight: float,
     pil_weight: float,
     normalise: bool = True,
+    normalise_pil: bool | None = None,
 ) -> np.ndarray:
     """Eq. 17 per sequence from per-sequence pair means: ``α·mean(SRL) + β·mean(PIL)``.
 
     (``(1/n)(α Σ SRL + β Σ PIL)`` equals the weighted sum of the two pair means.) With
-    ``normalise`` each term is divided by its median over the sequences given (see module doc).
+    ``normalise`` each term is divided by its median over the sequences given (see module doc);
+    ``normalise_pil=False`` leaves PIL as it is (already unit-free when it is the augmentation-
+    relative ``normalised_inconsistency``: a net that converges to the same pose under every
+    augmentation has PIL ~1e-10 on most sequences, and a median that small would let the few
+    inconsistent sequences swamp SRL entirely).
     Non-finite inputs give a NaN score (ranked last by the strategies).
     """
     srl = np.asarray(srl_mean, dtype=np.float64)
     pil = np.asarray(pil_mean, dtype=np.float64)
+    if normalise_pil is None:
+        normalise_pil = normalise
     if normalise and len(srl):
         srl = srl / _positive_median(srl)
+    if normalise_pil and len(pil):
         pil = pil / _positive_median(pil)
     return srl_weight * srl + pil_weight * pil
 

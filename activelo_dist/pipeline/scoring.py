@@ -108,6 +108,7 @@ def score_sequences(
     combined = sequence_score(
         table.column("srl").to_numpy(), table.column("pil").to_numpy(),
         cfg.ais.srl_weight, cfg.ais.pil_weight, normalise=cfg.ais.normalise,
+        normalise_pil=cfg.ais.normalise and cfg.ais.pil_normalise == "none",
     )
     table = table.append_column("combined", pa.array(combined))
     table = table.append_column("round", pa.array([round_idx] * len(table), pa.int64()))

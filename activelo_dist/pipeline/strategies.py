@@ -46,11 +46,14 @@ class ActiveLO(Strategy):
 
     name = "activelo"
 
-    def __init__(self, srl_weight: float = 1.0, pil_weight: float = 1.0, normalise: bool = True):
+    def __init__(self, srl_weight: float = 1.0, pil_weight: float = 1.0, normalise: bool = True,
+                 normalise_pil: bool | None = None):
         self.srl_weight, self.pil_weight, self.normalise = srl_weight, pil_weight, normalise
+        self.normalise_pil = normalise_pil
 
     def compute_score(self, scores, rng):
-        return sequence_score(scores["srl"], scores["pil"], self.srl_weight, self.pil_weight, self.normalise)
+        return sequence_score(scores["srl"], scores["pil"], self.srl_weight, self.pil_weight, self.normalise,
+                              self.normalise_pil)
 
 
 class SRLOnly(Strategy):
@@ -103,5 +106,6 @@ def get_strategy(name: str, ais_cfg=None) -> Strategy:
     if name not in STRATEGIES:
         raise ConfigError(f"strategy.names: unknown strategy {name!r}; choose from {sorted(STRATEGIES)}")
     if name == "activelo" and ais_cfg is not None:
-        return ActiveLO(ais_cfg.srl_weight, ais_cfg.pil_weight, ais_cfg.normalise)
+        return ActiveLO(ais_cfg.srl_weight, ais_cfg.pil_weight, ais_cfg.normalise,
+                        ais_cfg.normalise and ais_cfg.pil_normalise == "none")
     return STRATEGIES[name]()

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import logging
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -33,15 +34,51 @@ def checkpoint_file(path: str | Path) -> Path:
     return p / CHECKPOINT_FILE if p.is_dir() else p
 
 
+def plain_metadata(obj):
+    """``obj`` with numpy scalars/arrays turned into Python numbers/lists, so that a checkpoint holds
+    only tensors and plain containers and loads with ``torch.load(weights_only=True)``."""
+    if isinstance(obj, torch.Tensor) or obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj.item() if isinstance(obj, np.generic) else obj
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, dict):
+        return {plain_metadata(k): plain_metadata(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(plain_metadata(v) for v in obj)
+    return obj
+
+
+def _unpickling_reason(exc: Exception) -> str:
+    """The one informative line of torch's multi-line weights_only refusal."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    for ln in lines:
+        if "Unsupported global" in ln or "Unsupported operand" in ln or "not an allowed global" in ln:
+            return ln.removeprefix("WeightsUnpickler error: ")
+    return lines[-1] if lines else type(exc).__name__
+
+
 def read_checkpoint(path: str | Path) -> dict:
-    """The raw checkpoint dict (``model_state``, ``model_config``, ``preprocess``, ``optimizer_state``, ``global_epoch``, …)."""
+    """The raw checkpoint dict (``model_state``, ``model_config``, ``preprocess``, ``optimizer_state``, ``global_epoch``, …).
+
+    Loaded with ``weights_only=True``: tensors and plain metadata only. A file that would need any
+    other Python object (a pickled callable can run code) is refused with one line; nothing of it runs.
+    """
     f = checkpoint_file(path)
     if not f.is_file():
         raise StorageError(f"{f}: checkpoint not found (expected a directory with {CHECKPOINT_FILE} or the file itself)")
     try:
-        ckpt = torch.load(f, map_location="cpu", weights_only=False)
+        ckpt = torch.load(f, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise StorageError(f"{f}: refused: not a plain activelo checkpoint (holds Python objects other than tensors "
+                           f"and plain metadata; loading it could run code): {_unpickling_reason(exc)}") from None
+    except OSError as exc:
+        raise StorageError(f"{f}: cannot read checkpoint ({exc.strerror or exc})") from None
     except Exception as exc:  # torch raises many types for a corrupt file
-        raise StorageError(f"{f}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None
+        raise StorageError(f"{f}: cannot read checkpoint ({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None
+    if not isinstance(ckpt, dict):
+        raise StorageError(f"{f}: not an activelo checkpoint (holds a {type(ckpt).__name__}, expected a dict)")
     for key in ("model_state", "model_config"):
         if key not in ckpt:
             raise StorageError(f"{f}: not an activelo checkpoint (no '{key}'; keys {sorted(ckpt)[:8]})")

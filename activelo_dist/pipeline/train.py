@@ -36,7 +36,7 @@ import torch
 from activelo_dist.config import Config
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
 from activelo_dist.errors import DataError, StorageError
-from activelo_dist.model.infer import CHECKPOINT_FILE, read_checkpoint
+from activelo_dist.model.infer import CHECKPOINT_FILE, plain_metadata, read_checkpoint
 from activelo_dist.model.loss import LossParams, loss_params, odometry_loss
 from activelo_dist.model.net import NetParams, OdometryNet, model_params
 from activelo_dist.model.pairs import PairLoader, training_pairs
@@ -81,7 +81,7 @@ def save_checkpoint(directory: str | Path, model, optimizer, net_params: NetPara
             "preprocess": pre,
             "optimizer_state": optimizer.state_dict(),
             "global_epoch": int(global_epoch),
-            "history": history,
+            "history": plain_metadata(history),  # loads with weights_only=True
         },
         tmp,
     )

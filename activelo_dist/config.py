@@ -15,13 +15,43 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from activelo_dist.errors import ConfigError
+from activelo_dist.redact import redact
+
+_STRICT_SCALARS = (bool, int, float)
+
+
+class _ScalarKindError(ValueError):
+    """A scalar of the wrong kind; carries the key so the message names its full path."""
+
+    def __init__(self, key: str, text: str):
+        super().__init__(text)
+        self.key = key
 
 
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_scalars(cls, data: Any) -> Any:
+        """No silent coercion between scalar kinds: ``u: true`` is not 1, ``strict: "yes"`` is not True,
+        ``lr: "0.1"`` is not 0.1 (pydantic's lax mode would accept each). Ints are still floats."""
+        if not isinstance(data, dict):
+            return data
+        for name, value in data.items():
+            f = cls.model_fields.get(name)
+            if f is None or f.annotation not in _STRICT_SCALARS:
+                continue
+            want = f.annotation
+            ok = (isinstance(value, bool) if want is bool
+                  else isinstance(value, int) and not isinstance(value, bool) if want is int
+                  else isinstance(value, (int, float)) and not isinstance(value, bool))
+            if not ok:
+                raise _ScalarKindError(name, f"must be {want.__name__}, got {type(value).__name__} {value!r}")
+        return data
 
 
 class StorageConfig(Section):
@@ -30,6 +60,13 @@ class StorageConfig(Section):
     # MLflow tracking URI; empty means the embedded default sqlite:///<root>/mlflow.db.
     # ACTIVELO_MLFLOW_URI / MLFLOW_TRACKING_URI in the environment win over the default.
     mlflow_uri: str = ""
+
+    @field_validator("root")
+    @classmethod
+    def _root_not_empty(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must not be empty (a folder such as 'runs', an NFS path or s3://…)")
+        return v
 
 
 class DataConfig(Section):
@@ -269,8 +306,13 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = []
     for e in err.errors():
         path = ".".join(str(p) for p in e["loc"])
+        err_obj = (e.get("ctx") or {}).get("error")
         if e["type"] == "extra_forbidden":
             lines.append(f"unknown key '{path}'")
+        elif isinstance(err_obj, _ScalarKindError):
+            lines.append(f"'{path + '.' if path else ''}{err_obj.key}' {err_obj}")
+        elif e["type"] == "value_error":
+            lines.append(f"'{path}': {str(err_obj or e['msg'])} (got {e.get('input')!r})")
         else:
             lines.append(f"'{path}': {e['msg']} (got {e.get('input')!r})")
     return f"{source}: " + "; ".join(lines)
@@ -309,9 +351,13 @@ def load_config(paths: list[str | Path] | str | Path | None = None, overrides: l
         if not p.is_file():
             raise ConfigError(f"{p}: config file not found")
         try:
-            data = yaml.safe_load(p.read_text()) or {}
+            data = yaml.safe_load(p.read_bytes().decode("utf-8")) or {}
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read config ({exc.strerror or exc})") from None
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+            raise ConfigError(f"{p}: not valid YAML: {' '.join(str(exc).split())}") from None
         if not isinstance(data, dict):
             raise ConfigError(f"{p}: expected a mapping of sections at the top level, got {type(data).__name__}")
         # Validate each file on its own too, so the message names the file with the bad key.
@@ -344,15 +390,17 @@ def write_config(cfg: Config, path: str | Path) -> Path:
 
 
 def flat_params(cfg: Config) -> dict[str, Any]:
-    """Dotted key → scalar, for MLflow params."""
+    """Dotted key → scalar, for MLflow params (credentials in URIs masked: ``redact``)."""
     out: dict[str, Any] = {}
 
     def walk(prefix: str, obj: Any) -> None:
         if isinstance(obj, dict):
             for k, v in obj.items():
                 walk(f"{prefix}.{k}" if prefix else k, v)
+        elif isinstance(obj, list):
+            out[prefix] = redact(",".join(map(str, obj)))
         else:
-            out[prefix] = obj if not isinstance(obj, list) else ",".join(map(str, obj))
+            out[prefix] = redact(obj) if isinstance(obj, str) else obj
 
     walk("", config_to_dict(cfg))
     return out

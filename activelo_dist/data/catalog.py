@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from activelo_dist.data.kitti import KittiSequence
+from activelo_dist.data.kitti import KittiSequence, check_sequence_id
 from activelo_dist.errors import DataError
 
 logger = logging.getLogger(__name__)
@@ -62,7 +62,10 @@ def validate_catalog(table: pa.Table, source: str = "catalog") -> pa.Table:
             raise DataError(f"{source}: column '{field.name}' has {cols[field.name].null_count} null values")
     extra = [c for c in table.column_names if c not in cols]
     out = pa.table({**cols, **{c: table.column(c) for c in extra}})
-    _check_unique(out.column("sequence_id").to_pylist(), source)
+    ids = out.column("sequence_id").to_pylist()
+    for sid in ids:  # ids become cache and output folder names
+        check_sequence_id(sid, source)
+    _check_unique(ids, source)
     bad_split = sorted(set(out.column("split").to_pylist()) - set(SPLITS))
     if bad_split:
         raise DataError(f"{source}: unknown split values {bad_split}; expected one of {list(SPLITS)}")
@@ -83,13 +86,20 @@ def make_catalog(rows: list[dict]) -> pa.Table:
     return validate_catalog(pa.table(data), "catalog")
 
 
-def write_catalog(table: pa.Table, path: str | Path) -> Path:
+def write_catalog(table: pa.Table, path: str | Path, written_by: str = "activelo") -> Path:
+    """Write atomically; the Parquet metadata says which command wrote it (``data.outputs.written_by``)."""
     path = Path(path)
     table = validate_catalog(table, str(path))
+    meta = dict(table.schema.metadata or {})
+    meta[b"activelo.written_by"] = written_by.encode()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        pq.write_table(table.replace_schema_metadata(meta), tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise DataError(f"{path}: cannot write the catalog ({exc.strerror or exc})") from None
     return path
 
 

@@ -14,6 +14,7 @@ there are scans. Scans are read lazily, one at a time.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import re
@@ -27,7 +28,28 @@ from activelo_dist.errors import DataError
 
 logger = logging.getLogger(__name__)
 
-_SCAN_RE = re.compile(r"^(\d+)\.bin$")
+# Only six-digit names are frames (KITTI's NNNNNN.bin); other .bin names are an error where they
+# would map to a frame (``1.bin`` and ``000001.bin``) and are otherwise ignored with a warning.
+_SCAN_RE = re.compile(r"^(\d{6})\.bin$")
+_LOOSE_SCAN_RE = re.compile(r"^(\d+)\.bin$")
+# Plausibility bounds checked at read time: no LiDAR returns points farther than this (m), and no
+# pose translation / rotation entry of a real trajectory is this large. Finite values beyond them
+# (3e38 coordinates, 1e300 pose entries) overflow later stages, so they are rejected here.
+MAX_POINT_COORD_M = 1.0e5
+MAX_POSE_VALUE = 1.0e8
+# Sequence ids become folder and file names: no separators, no "..", printable, at most 128 characters.
+_SEQUENCE_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$")
+
+
+def check_sequence_id(sequence_id: str, source: str = "sequence id") -> str:
+    """``sequence_id`` if it is a safe folder/file name, else DataError naming it."""
+    sid = str(sequence_id)
+    if not _SEQUENCE_ID_RE.match(sid) or ".." in sid:
+        raise DataError(
+            f"{source}: sequence id {sid!r} is not allowed (letters, digits, '_', '-', '+', '.'; "
+            "no path separators, no '..', at most 128 characters)"
+        )
+    return sid
 
 
 # ---------------------------------------------------------------------------------------------
@@ -38,6 +60,8 @@ def _read_lines(path: Path) -> list[str]:
         text = path.read_bytes().decode("utf-8", errors="strict")
     except FileNotFoundError:
         raise DataError(f"{path}: file not found") from None
+    except OSError as exc:  # permission denied, a directory, I/O error
+        raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}: not a text file ({exc})") from None
     # splitlines() accepts \n, \r\n and \r.
@@ -60,6 +84,9 @@ def load_poses_file(path: str | Path) -> np.ndarray:
             raise DataError(f"{path}, line {lineno}: not a number in {line.strip()[:80]!r}") from None
         if not np.all(np.isfinite(vals)):
             raise DataError(f"{path}, line {lineno}: pose contains NaN or inf")
+        if np.max(np.abs(vals)) > MAX_POSE_VALUE:
+            raise DataError(f"{path}, line {lineno}: pose value {max(vals, key=abs):.3g} is out of range "
+                            f"(|value| <= {MAX_POSE_VALUE:.0e})")
         rows.append(vals)
     if not rows:
         raise DataError(f"{path}: no poses in file")
@@ -129,13 +156,18 @@ def read_scan(path: str | Path, point_columns: int = 4) -> np.ndarray:
         size = path.stat().st_size
     except FileNotFoundError:
         raise DataError(f"{path}: scan file not found") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read scan ({exc.strerror or exc})") from None
     point_bytes = 4 * point_columns
     if size % point_bytes:
         raise DataError(
             f"{path}: size {size} bytes is not a multiple of the point size "
             f"({point_columns} float32 = {point_bytes} bytes); truncated or wrong data.point_columns"
         )
-    pts = np.fromfile(path, dtype=np.float32).reshape(-1, point_columns)
+    try:
+        pts = np.fromfile(path, dtype=np.float32).reshape(-1, point_columns)
+    except OSError as exc:  # permission denied, a directory named like a scan
+        raise DataError(f"{path}: cannot read scan ({exc.strerror or exc})") from None
     finite = np.isfinite(pts[:, :3]).all(axis=1)
     n_bad = int(len(pts) - finite.sum())
     if finite.sum() == 0:
@@ -143,6 +175,11 @@ def read_scan(path: str | Path, point_columns: int = 4) -> np.ndarray:
     if n_bad:
         logger.warning("%s: dropped %d of %d points with NaN/inf coordinates", path, n_bad, len(pts))
         pts = pts[finite]
+    big = np.abs(pts[:, :3]).max(axis=1) > MAX_POINT_COORD_M
+    if big.any():
+        i = int(np.argmax(big))
+        raise DataError(f"{path}: point {i} has coordinate {float(np.abs(pts[i, :3]).max()):.3g} m, out of range "
+                        f"(|x|, |y|, |z| <= {MAX_POINT_COORD_M:.0e} m); {int(big.sum())} such point(s)")
     return pts
 
 
@@ -213,7 +250,7 @@ class KittiSequence:
 
     def __init__(self, root: str | Path, sequence_id: str, point_columns: int = 4):
         self.root = Path(root)
-        self.sequence_id = str(sequence_id)
+        self.sequence_id = check_sequence_id(sequence_id, str(self.root))
         self.point_columns = int(point_columns)
         self.seq_dir = self.root / "sequences" / self.sequence_id
         self.velodyne_dir = self.seq_dir / "velodyne"
@@ -254,16 +291,33 @@ class KittiSequence:
         return len(self.poses_cam)
 
     @cached_property
-    def scan_frames(self) -> np.ndarray:  # [M] sorted frame numbers with a .bin
+    def scan_frames(self) -> np.ndarray:  # [M] sorted frame numbers with a NNNNNN.bin
+        """Frames with a scan. Only ``NNNNNN.bin`` names count; two names of one frame (``1.bin``
+        beside ``000001.bin``) are a DataError naming both; other ``.bin`` names are ignored with a warning."""
         if not self.velodyne_dir.is_dir():
             return np.zeros(0, dtype=np.int64)
-        frames = []
-        for name in os.listdir(self.velodyne_dir):
-            m = _SCAN_RE.match(name)
-            if m:
-                frames.append(int(m.group(1)))
-        frames = np.asarray(sorted(frames), dtype=np.int64)
-        return frames
+        try:
+            names = sorted(os.listdir(self.velodyne_dir))
+        except OSError as exc:
+            raise DataError(f"{self.velodyne_dir}: cannot list scans ({exc.strerror or exc})") from None
+        by_frame: dict[int, str] = {}
+        loose: list[str] = []
+        for name in names:
+            m = _LOOSE_SCAN_RE.match(name)
+            if not m:
+                continue
+            frame = int(m.group(1))
+            if frame in by_frame:
+                raise DataError(f"{self.velodyne_dir}: {by_frame[frame]} and {name} both name frame {frame}; keep one")
+            by_frame[frame] = name
+            if not _SCAN_RE.match(name):
+                loose.append(name)
+        if loose:
+            raise DataError(
+                f"{self.velodyne_dir}: scan file name {loose[0]!r} is not NNNNNN.bin (six digits, e.g. "
+                f"{int(_LOOSE_SCAN_RE.match(loose[0]).group(1)):06d}.bin); {len(loose)} such file(s); rename them"
+            )
+        return np.asarray(sorted(by_frame), dtype=np.int64)
 
     @property
     def n_scans(self) -> int:
@@ -298,3 +352,32 @@ class KittiSequence:
     def trajectory_length_m(self) -> float:
         p = self.poses[:, :3, 3]
         return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# content fingerprint (cache keys)
+# ---------------------------------------------------------------------------------------------
+def sequence_fingerprint(root: str | Path, sequence_id: str) -> str:
+    """Hash of (name, size, mtime) of every input file of a sequence: pose file, calib, times, scans.
+
+    A cache keyed by it sees an edited, truncated, added or removed file (one ``stat`` per file;
+    no content is read). Missing files count as missing, so creating one changes the key too.
+    """
+    root = Path(root)
+    sid = check_sequence_id(sequence_id, str(root))
+    h = hashlib.sha1()
+    seq_dir = root / "sequences" / sid
+    for p in (root / "poses" / f"{sid}.txt", seq_dir / "calib.txt", seq_dir / "times.txt"):
+        try:
+            st = p.stat()
+            h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+        except OSError:
+            h.update(f"{p.name}:-;".encode())
+    try:
+        with os.scandir(seq_dir / "velodyne") as it:
+            entries = sorted((e.name, e.stat().st_size, e.stat().st_mtime_ns) for e in it if e.name.endswith(".bin"))
+    except OSError:
+        entries = []
+    for name, size, mtime in entries:
+        h.update(f"{name}:{size}:{mtime};".encode())
+    return h.hexdigest()[:16]

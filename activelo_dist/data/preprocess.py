@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from activelo_dist.data.kitti import read_scan
+from activelo_dist.data.kitti import check_sequence_id, read_scan
 from activelo_dist.errors import DataError, StorageError
 
 logger = logging.getLogger(__name__)
@@ -207,7 +207,8 @@ class ScanCache:
     def path(self, root: str | Path, sequence_id: str, frame: int) -> Path | None:
         if self.dir is None:
             return None
-        return self.dir / _root_tag(root) / str(sequence_id) / f"{int(frame):06d}.npz"
+        # a checked id: "../x" would put cache files outside the cache folder
+        return self.dir / _root_tag(root) / check_sequence_id(sequence_id, str(root)) / f"{int(frame):06d}.npz"
 
     def compute(self, root: str | Path, sequence_id: str, frame: int) -> dict:
         src = scan_file(root, sequence_id, frame)

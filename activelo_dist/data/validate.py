@@ -73,7 +73,11 @@ def _check_scans(seq: KittiSequence, check_scans: ScanCheck, sample_size: int, r
     scan_problems: list[str] = []
     for f in frames:
         path = seq.scan_path(int(f))
-        size = path.stat().st_size
+        try:
+            size = path.stat().st_size
+        except OSError as exc:
+            scan_problems.append(f"{path}: cannot read scan ({exc.strerror or exc})")
+            continue
         if size == 0:
             scan_problems.append(f"{path}: empty scan file (0 bytes)")
             continue
@@ -162,7 +166,11 @@ def check_sequence(
     if not seq.velodyne_dir.is_dir():
         rep.problems.append(f"{seq.velodyne_dir}: velodyne folder missing (no scans for sequence {sequence_id})")
     else:
-        frames = seq.scan_frames
+        try:  # frame names: only NNNNNN.bin, no two files for one frame
+            frames = seq.scan_frames
+        except DataError as exc:
+            rep.problems.append(str(exc))
+            return _log_notes(rep)
         rep.n_scans = len(frames)
         if n_poses is not None and len(frames) and frames[-1] >= n_poses:
             bad = frames[frames >= n_poses]
@@ -178,8 +186,12 @@ def check_sequence(
             _check_scans(seq, check_scans, sample_size, rep)
     if n_poses is not None and n_poses < 2:
         rep.problems.append(f"{seq.poses_path}: {n_poses} pose(s); a sequence needs at least two frames")
+    return _log_notes(rep)
+
+
+def _log_notes(rep: SequenceReport) -> SequenceReport:
     for note in rep.notes:
-        logger.warning("sequence %s: %s", sequence_id, note)
+        logger.warning("sequence %s: %s", rep.sequence_id, note)
     return rep
 
 
@@ -268,3 +280,34 @@ def write_quarantine_report(report: list[dict], path: str | Path) -> str:
     tmp.write_text(text)
     os.replace(tmp, local)
     return str(local)
+
+
+def validate_catalog_sequences(
+    catalog: pa.Table,
+    point_columns: int = 4,
+    check_scans: ScanCheck = "all",
+    sample_size: int = 8,
+    strict: bool = False,
+    progress=None,
+) -> dict:
+    """Every per-sequence check over a catalog, nothing set aside: the report ``data validate`` prints.
+
+    ``strict``: notes (NaN/inf points the reader would drop, a missing times.txt) count as problems.
+    Returns ``{"n_sequences", "n_bad", "sequences": [{sequence_id, root, ok, problems, notes}, …]}``;
+    ``progress(i, n, sequence_id)`` is called after each sequence when given.
+    """
+    ids = catalog.column("sequence_id").to_pylist()
+    roots = catalog.column("root").to_pylist()
+    n_frames = catalog.column("n_frames").to_pylist()
+    n_scans = catalog.column("n_scans").to_pylist()
+    rows = []
+    for i, (sid, root) in enumerate(zip(ids, roots, strict=True)):
+        rep = check_sequence(root, sid, point_columns, check_scans, sample_size)
+        rep.problems.extend(_catalog_mismatch(rep, n_frames[i], n_scans[i]))
+        problems = list(rep.problems) + (list(rep.notes) if strict else [])
+        rows.append({"sequence_id": sid, "root": str(root), "ok": not problems, "problems": problems,
+                     "notes": [] if strict else list(rep.notes)})
+        if progress is not None:
+            progress(i + 1, len(ids), sid)
+    return {"n_sequences": len(rows), "n_bad": sum(not r["ok"] for r in rows), "strict": strict,
+            "check_scans": check_scans, "sequences": rows}

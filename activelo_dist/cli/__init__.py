@@ -39,10 +39,35 @@ for _name in _COMMAND_MODULES:
     _mod.register(app, data_app)
 
 
+def _oserror_line(exc: OSError) -> str:
+    """``PermissionError: [Errno 13] …: 'x'`` → ``x: permission denied``: the file and what was wrong."""
+    name = exc.filename if exc.filename is not None else ""
+    what = (exc.strerror or str(exc)).lower() if exc.strerror else str(exc)
+    return f"{name}: {what}" if name else what
+
+
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from activelo_dist.redact import RedactingFormatter, redact
+
+    handler = logging.StreamHandler()
+    handler.setFormatter(RedactingFormatter("%(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=logging.INFO, handlers=[handler])
     try:
         app()
     except ActiveLOError as exc:
-        typer.echo(f"error: {exc}", err=True)
+        typer.echo(f"error: {redact(exc)}", err=True)
+        sys.exit(1)
+    except OSError as exc:  # permission denied, a directory where a file was expected, disk full, …
+        typer.echo(f"error: {redact(_oserror_line(exc))}", err=True)
+        sys.exit(1)
+    except UnicodeError as exc:
+        typer.echo(f"error: {redact(' '.join(str(exc).split()))} (a file is not UTF-8 text)", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except Exception:  # a bug: keep the traceback, without credentials
+        import traceback
+
+        typer.echo(redact(traceback.format_exc()).rstrip(), err=True)
         sys.exit(1)

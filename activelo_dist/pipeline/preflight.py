@@ -26,6 +26,7 @@ from pathlib import Path
 
 from activelo_dist.config import Config
 from activelo_dist.errors import StorageError
+from activelo_dist.redact import redact
 
 logger = logging.getLogger(__name__)
 
@@ -178,6 +179,6 @@ def preflight(cfg: Config) -> None:
                 "(or tracking.enabled=false)"
             )
     if problems:
-        raise StorageError("preflight failed: " + " | ".join(problems))
-    logger.info("preflight ok: storage.root %s, MLflow %s", cfg.storage.root,
-                cfg.mlflow_uri() if cfg.tracking.enabled else "(tracking disabled)")
+        raise StorageError(redact("preflight failed: " + " | ".join(problems)))
+    logger.info("preflight ok: storage.root %s, MLflow %s", redact(cfg.storage.root),
+                redact(cfg.mlflow_uri()) if cfg.tracking.enabled else "(tracking disabled)")

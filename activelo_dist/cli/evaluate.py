@@ -23,14 +23,27 @@ def _outputs(cfg, out: Path | None, poses_out: Path | None, label: str) -> tuple
     return out, Path(poses_out)
 
 
-def _finish(cfg, result: dict, out: Path) -> None:
+def _check_outputs(out: Path, command: str, inputs: list, force: bool) -> None:
+    """Before any work: --out not an input, not a foreign file (without --force), its folder writable."""
+    from activelo_dist.data.outputs import check_output
+
+    check_output(out, command, inputs=inputs, force=force)
+
+
+def _finish(cfg, result: dict, out: Path, command: str) -> None:
+    from activelo_dist.errors import DataError
     from activelo_dist.pipeline.evaluate import plot_trajectories, render_table, write_result
 
     if cfg.evaluation.plots:
         result["plots"] = [str(p) for p in plot_trajectories(result, out.with_name(out.stem + "_plots"))]
-    write_result(result, out)
+    write_result(result, out, command)
     typer.echo(render_table(result))
+    failed = {sid: s["error"] for sid, s in result["sequences"].items() if s.get("error")}
+    for sid, why in failed.items():
+        typer.echo(f"failed: {sid}: {why}", err=True)
     typer.echo(f"\nwrote {out} and pose files to {result['poses_dir']}")
+    if failed and len(failed) == len(result["sequences"]):
+        raise DataError(f"every sequence failed ({len(failed)}); see the lines above and {out}")
 
 
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
@@ -42,6 +55,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         out: Path = typer.Option(None, "--out", help="Result JSON (default <storage.root>/evaluation/…)."),
         poses_out: Path = typer.Option(None, "--poses-out", help="Folder for the KITTI pose files "
                                        "(default: <out stem>_poses beside the JSON)."),
+        force: bool = typer.Option(False, "--force", help="Replace an existing --out this command did not write."),
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
@@ -51,9 +65,11 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         cfg = load(config, set_)
         predictor = checkpoint_predictor(cfg, checkpoint)
         out_json, poses_dir = _outputs(cfg, out, poses_out, predictor["label"])
-        result = evaluate_predictor(cfg, predictor, catalog or cfg.catalog_path(), split or cfg.evaluation.split,
+        catalog_path = catalog or cfg.catalog_path()
+        _check_outputs(out_json, "activelo evaluate", [catalog_path, checkpoint], force)
+        result = evaluate_predictor(cfg, predictor, catalog_path, split or cfg.evaluation.split,
                                     poses_dir=poses_dir)
-        _finish(cfg, result, out_json)
+        _finish(cfg, result, out_json, "activelo evaluate")
 
     @app.command("baseline")
     def baseline(
@@ -63,6 +79,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         out: Path = typer.Option(None, "--out", help="Result JSON (default <storage.root>/evaluation/<method>.json)."),
         poses_out: Path = typer.Option(None, "--poses-out", help="Folder for the KITTI pose files "
                                        "(default: <out stem>_poses beside the JSON)."),
+        force: bool = typer.Option(False, "--force", help="Replace an existing --out this command did not write."),
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
@@ -73,6 +90,8 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         check_method(method)
         cfg = load(config, set_)
         out_json, poses_dir = _outputs(cfg, out, poses_out, method)
-        result = evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog or cfg.catalog_path(), split,
+        catalog_path = catalog or cfg.catalog_path()
+        _check_outputs(out_json, "activelo baseline", [catalog_path], force)
+        result = evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog_path, split,
                                     poses_dir=poses_dir)
-        _finish(cfg, result, out_json)
+        _finish(cfg, result, out_json, "activelo baseline")

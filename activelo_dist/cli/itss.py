@@ -16,14 +16,23 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         u: int = typer.Option(None, "--u", help="Number of sequences to select (default itss.u)."),
         out: Path = typer.Option(..., "--out", "-o", help="SELECTION.json to write."),
         local: bool = typer.Option(False, "--local", help="Compute features in this process instead of Ray Data."),
+        force: bool = typer.Option(False, "--force", help="Replace an existing --out that `activelo itss` did not write."),
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
         """Compute (or reuse) ITSS features, select u sequences (Eq. 10), write JSON, log to MLflow."""
+        from activelo_dist.data.outputs import check_output
         from activelo_dist.pipeline.itss import run_itss
+        from activelo_dist.pipeline.preflight import preflight
 
         cfg = load(config, set_)
-        res = run_itss(cfg, catalog or cfg.catalog_path(), u, out, use_ray=not local)
+        catalog_path = catalog or cfg.catalog_path()
+        check_output(out, "activelo itss", inputs=[catalog_path], force=force)
+        if cfg.itss.features_cache == "":  # features.parquet goes beside --out
+            check_output(out.parent / "features.parquet", "activelo itss", inputs=[catalog_path], force=force,
+                         what="features cache")
+        preflight(cfg)
+        res = run_itss(cfg, catalog_path, u, out, use_ray=not local)
         gap = f", gap {res['gap']:.2e}" if res.get("gap") is not None else ""
         typer.echo(f"selected {res['selected']} (objective {res['objective']:.4f}, {res['status']}{gap}) "
                    f"from {res['pool_size']} sequences; excluded {len(res['excluded'])}")

@@ -16,7 +16,6 @@ the "Avg" row is the mean of the group values (the paper's Table I).
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import re
@@ -36,6 +35,7 @@ from activelo_dist.data.kitti import (
     write_kitti_poses,
     write_poses_file,
 )
+from activelo_dist.data.outputs import write_json
 from activelo_dist.errors import ActiveLOError, ConfigError, DataError
 
 logger = logging.getLogger(__name__)
@@ -71,10 +71,12 @@ def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> dict:
     from dataclasses import asdict
 
     from activelo_dist.data.preprocess import preprocess_params
+    from activelo_dist.model.infer import read_checkpoint
 
     path = Path(checkpoint).expanduser()
     if not path.exists():
         raise ConfigError(f"{path}: checkpoint not found")
+    read_checkpoint(path)  # checked once, up front: a bad file fails here, not as every row FAILED
     return {
         "kind": "checkpoint",
         "label": f"net:{path.name}",
@@ -172,12 +174,13 @@ def evaluate_one(job: dict) -> dict:
         out.update({"n_scans": int(seq.n_scans), "first_frame": int(seq.scan_frames[0]),
                     "pose_file": str(pred_path), "gt_pose_file": str(gt_path), "error": None})
         out["_errors"] = errs
-    except ActiveLOError as exc:
+    except Exception as exc:  # noqa: BLE001  one bad sequence (or a registration library's error) ends only its row
         if job.get("strict"):
             raise
-        logger.warning("sequence %s: evaluation failed, left out of the pooled rows: %s", sid, exc)
+        msg = str(exc) if isinstance(exc, ActiveLOError) else f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        logger.warning("sequence %s: evaluation failed, left out of the pooled rows: %s", sid, msg)
         out.update({k: None for k in METRIC_KEYS})
-        out.update({"n_segments": 0, "n_pairs": 0, "error": str(exc), "_errors": None})
+        out.update({"n_segments": 0, "n_pairs": 0, "error": msg, "_errors": None})
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -308,13 +311,9 @@ def evaluate_baseline(cfg: Config, method: str, catalog_path: str | Path, split:
     return evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog_path, split, out_dir, poses_dir)
 
 
-def write_result(result: dict, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2, allow_nan=False))
-    os.replace(tmp, path)
-    return path
+def write_result(result: dict, path: str | Path, command: str = "activelo evaluate") -> Path:
+    """The result JSON, atomically, stamped with ``command``; inf/NaN metrics become null."""
+    return write_json(path, result, command)
 
 
 # ---------------------------------------------------------------------------------------------

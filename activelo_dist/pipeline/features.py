@@ -24,6 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from activelo_dist.data.features_io import FeatureParams, sequence_features
+from activelo_dist.data.kitti import sequence_fingerprint
 from activelo_dist.errors import ActiveLOError, DataError
 
 logger = logging.getLogger(__name__)
@@ -145,10 +146,18 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
 # ---------------------------------------------------------------------------------------------
 # cache
 # ---------------------------------------------------------------------------------------------
-def catalog_key(catalog: pa.Table) -> str:
-    """Hash of what determines the per-sequence features on the catalog side."""
+def catalog_key(catalog: pa.Table, content: bool = True) -> str:
+    """Hash of what determines the per-sequence features on the catalog side.
+
+    ``content``: include each sequence's file fingerprint (``kitti.sequence_fingerprint``: size and
+    mtime of the pose file, calib, times and every scan), so a fixed scan or an edited pose file
+    is recomputed instead of reused.
+    """
     cols = [c for c in ("sequence_id", "root", "n_frames", "n_scans") if c in catalog.column_names]
-    blob = json.dumps({c: catalog.column(c).to_pylist() for c in cols}, sort_keys=True).encode()
+    d = {c: catalog.column(c).to_pylist() for c in cols}
+    if content:
+        d["files"] = [sequence_fingerprint(r, s) for r, s in zip(d["root"], d["sequence_id"], strict=True)]
+    blob = json.dumps(d, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
@@ -162,6 +171,7 @@ def write_features(table: pa.Table, path: str | Path, key: str, extra_meta: dict
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(table.schema.metadata or {})
     meta[b"activelo.features_key"] = key.encode()
+    meta[b"activelo.written_by"] = b"activelo itss"
     for k, v in (extra_meta or {}).items():
         meta[f"activelo.{k}".encode()] = json.dumps(v, default=str).encode()
     tmp = path.with_name(path.name + ".tmp")

@@ -20,9 +20,7 @@ and the normalisation statistics.
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -44,6 +42,7 @@ from activelo_dist.core.selection import (
 from activelo_dist.core.trajectory import diversity_scores, pool_term_stats, raw_terms
 from activelo_dist.data.catalog import read_catalog
 from activelo_dist.data.features_io import FeatureParams, feature_params_from_config
+from activelo_dist.data.outputs import write_json
 from activelo_dist.errors import DataError, SelectionError
 from activelo_dist.pipeline.features import cache_key, compute_features, read_cached_features, write_features
 
@@ -294,10 +293,7 @@ def run_itss(cfg, catalog_path, u: int | None, out_path, use_ray: bool = True) -
         ],
     }
     result["seconds"] = time.perf_counter() - t_start
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=float))
-    os.replace(tmp, out_path)
+    write_json(out_path, result, "activelo itss")
 
     mlflow_params = {f"itss.{k}": v for k, v in it.model_dump(mode="json").items()}
     mlflow_params.update({"itss.u_requested": u, "features.params_hash": params.hash(), "features.key": key,
@@ -307,7 +303,6 @@ def run_itss(cfg, catalog_path, u: int | None, out_path, use_ray: bool = True) -
     run_id = _log_mlflow(cfg, mlflow_params, metrics, [out_path, features_path])
     if run_id:
         result["mlflow_run_id"] = run_id
-        tmp.write_text(json.dumps(result, indent=2, default=float))
-        os.replace(tmp, out_path)
+        write_json(out_path, result, "activelo itss")
     logger.info("ITSS selected %s (objective %.4f, %s) from %d sequences", selected_ids, res.objective, res.status, table.num_rows)
     return result

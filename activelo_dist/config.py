@@ -281,6 +281,15 @@ class Config(Section):
             return Path(self.data.catalog).expanduser().resolve()
         return self.root_path() / "pool" / "catalog.parquet"
 
+    def experiment_dir(self) -> Path:
+        """Run state, summary, log and progress of ``tracking.experiment``: ``<root>/runs/<experiment>``,
+        or the root itself when it is already named after the experiment (``runs/quickstart``), so
+        paths do not read ``runs/quickstart/runs/quickstart``."""
+        root = self.root_path()
+        if root.name == self.tracking.experiment:
+            return root
+        return root / "runs" / self.tracking.experiment
+
     def mlflow_uri(self) -> str:
         env = os.environ.get("ACTIVELO_MLFLOW_URI")
         if env:

@@ -55,7 +55,8 @@ def main() -> None:
     try:
         app()
     except ActiveLOError as exc:
-        typer.echo(f"error: {redact(exc)}", err=True)
+        cause = getattr(exc, "cause", None)  # a RayTaskError: the error raised inside the task/actor
+        typer.echo(f"error: {redact(cause if isinstance(cause, ActiveLOError) else exc)}", err=True)
         sys.exit(1)
     except OSError as exc:  # permission denied, a directory where a file was expected, disk full, …
         typer.echo(f"error: {redact(_oserror_line(exc))}", err=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import typer
@@ -16,23 +17,49 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         config: list[Path] = ConfigOpt,
         overrides: list[str] = SetOpt,
         strict: bool = typer.Option(False, "--strict", help="Fail at the first bad sequence instead of quarantining it."),
+        verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Ray's worker logs and every INFO line "
+                                     "on the terminal instead of <experiment folder>/run.log."),
     ) -> None:
         """The whole job on local Ray: pool (generated if absent), ITSS, rounds of train/evaluate/score/select."""
+        from activelo_dist.cli.console import QuietConsole, RunDisplay
+        from activelo_dist.pipeline.progress import PROGRESS_FILE
+        from activelo_dist.redact import redact
+
         cfg = load(config, overrides)
         if strict:
             cfg.data.strict = True
-        from activelo_dist.pipeline.driver import run_active_loop
+        exp_dir = cfg.experiment_dir()
+        log_path = exp_dir / "run.log"
+        table_text, compare_dir = "", exp_dir / "compare"
+        with QuietConsole(log_path, verbose) as con:
+            from activelo_dist.pipeline.driver import run_active_loop
 
-        summary = run_active_loop(cfg)
+            display = RunDisplay(con, exp_dir / PROGRESS_FILE)
+            summary = run_active_loop(cfg, on_wait=display.tick)
+            if cfg.tracking.enabled:
+                from activelo_dist.pipeline.compare import compare as do_compare
+
+                con.status("Table I: reading the runs back from MLflow", ("compare",))
+                try:
+                    table_text = do_compare(cfg.mlflow_uri(), cfg.tracking.experiment, compare_dir)["text"]
+                except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
+                    logging.getLogger(__name__).warning("Table I not written: %s", exc)
         for r in summary["runs"]:
             last = (r["rounds"] or [{}])[-1].get("metrics", {})
             drift = ", ".join(f"{k}={v:.3g}" for k, v in last.items() if k.startswith("avg/"))
             typer.echo(f"{r['strategy']}-s{r['seed']}: {len(r['selected'])} sequences "
                        f"({r['budget_pct']:.0f}% of pool), {r['costs']['sequence_epochs']} sequence-epochs; {drift}")
+        if table_text:
+            typer.echo("")
+            typer.echo(table_text.rstrip())
+            typer.echo("")
         typer.echo(f"summary: {summary['summary_path']}")
-        typer.echo(f"MLflow: {cfg.mlflow_uri()} (experiment '{cfg.tracking.experiment}'); "
-                   f"compare with: activelo compare --experiment {cfg.tracking.experiment} "
-                   f"--config {' --config '.join(map(str, config or []))} --out <dir>")
+        if table_text:
+            typer.echo(f"Table I and plots: {compare_dir}")
+        if not verbose:
+            typer.echo(f"log (Ray workers, every step): {log_path}")
+        if cfg.tracking.enabled:
+            typer.echo(f"MLflow: {redact(cfg.mlflow_uri())} (experiment '{cfg.tracking.experiment}')")
 
     @app.command("compare")
     def compare(

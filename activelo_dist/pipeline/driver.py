@@ -27,6 +27,7 @@ from activelo_dist.config import Config, config_to_dict, write_config
 from activelo_dist.core.ais import cost_full, cost_remain, cost_train
 from activelo_dist.data.catalog import read_catalog
 from activelo_dist.errors import ConfigError
+from activelo_dist.pipeline.progress import PROGRESS_FILE, ProgressWriter
 from activelo_dist.pipeline.strategies import get_strategy
 
 logger = logging.getLogger(__name__)
@@ -81,8 +82,10 @@ def load_state(path: Path) -> RunState | None:
 class ActiveLoop:
     """Algorithm 1 for one strategy and seed. Plain object; ``LoopDriver`` runs it as a Ray actor."""
 
-    def __init__(self, cfg: Config, catalog_path: Path, strategy: str, seed: int, run_dir: Path):
+    def __init__(self, cfg: Config, catalog_path: Path, strategy: str, seed: int, run_dir: Path,
+                 progress: ProgressWriter | None = None):
         self.cfg = cfg
+        self.progress = progress
         self.catalog_path = Path(catalog_path)
         self.strategy = get_strategy(strategy, cfg.ais)
         self.seed = int(seed)
@@ -107,6 +110,24 @@ class ActiveLoop:
         self.state.steps_done.append(step)
         self._save()
         logger.info("[%s] step %s done", self.state.run_name, step)
+        if self.progress is not None:
+            self.progress.step_done()
+
+    def _phase(self, r: int, phase: str, detail: str = "", **extra) -> None:
+        if self.progress is not None:
+            self.progress.update(run=self.state.run_name, round=r, n_rounds=self.n_rounds, phase=phase,
+                                 detail=detail, train_dir=None, **extra)
+
+    @property
+    def n_rounds(self) -> int:
+        return 0 if self.strategy.selects_all else self.cfg.strategy.rounds
+
+    def planned_steps(self) -> int:
+        """Steps of a full run (init, train/eval per round, score/select between rounds), for the ETA."""
+        n = self.n_rounds
+        evals = len({r for r in range(n + 1) if r % self.cfg.strategy.eval_every == 0} | {n}) if self.has_test else 0
+        between = n * (2 if self.strategy.needs_scores else 1)
+        return 1 + (n + 1) + evals + between
 
     def _rng(self, purpose: str, r: int) -> np.random.Generator:
         h = int.from_bytes(hashlib.sha256(f"{self.strategy.name}/{purpose}".encode()).digest()[:4], "little")
@@ -141,6 +162,7 @@ class ActiveLoop:
         else:
             from activelo_dist.pipeline.itss import run_itss
 
+            self._phase(0, "itss", f"select u={cfg.itss.u} of {self.n_pool}")
             out = self.cfg.root_path() / "itss" / "selection.json"
             sel = run_itss(cfg, self.catalog_path, cfg.itss.u, out)
             chosen, reason = list(sel["selected"]), "itss"
@@ -168,6 +190,10 @@ class ActiveLoop:
             logger.info("[%s] round %d: reusing training %s (same selection and schedule)", st.run_name, r, key)
             reused = True
         else:
+            self._phase(r, "train", f"{len(ids)} sequences")
+            if self.progress is not None:  # the console reads Ray Train's epoch reports there
+                self.progress.update(train_dir=str(cfg.root_path() / "ray_results" / f"train-{key}"),
+                                     epoch_from=st.global_epoch, epoch_to=st.global_epoch + epochs)
             res = train_model(cfg, self.catalog_path, ids, epochs, st.checkpoint,
                               run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
             res = {k: v for k, v in res.items() if k != "history"} | {"history": res.get("history", [])}
@@ -207,6 +233,7 @@ class ActiveLoop:
         from activelo_dist.pipeline.evaluate import evaluate_checkpoint
 
         st = self.state
+        self._phase(r, "evaluate", f"split {self.cfg.evaluation.split}")
         t0 = time.perf_counter()
         out_dir = self.run_dir / f"eval_round{r:02d}"
         res = evaluate_checkpoint(self.cfg, st.checkpoint, self.catalog_path, split=self.cfg.evaluation.split,
@@ -226,6 +253,7 @@ class ActiveLoop:
 
         st = self.state
         remaining = self.remaining_ids()
+        self._phase(r, "score", f"{len(remaining)} sequences")
         t0 = time.perf_counter()
         table = score_sequences(self.cfg, st.checkpoint, read_catalog(self.catalog_path), remaining, r,
                                 seed=self.seed)
@@ -245,6 +273,7 @@ class ActiveLoop:
         st, cfg = self.state, self.cfg
         remaining = self.remaining_ids()
         h = min(cfg.ais.h, len(remaining), self._budget_cap() - len(st.selected))
+        self._phase(r, "select", f"top {h} of {len(remaining)}")
         t0 = time.perf_counter()
         if self.strategy.needs_scores:
             import pyarrow.parquet as pq
@@ -398,23 +427,34 @@ class LoopDriver:
 
     def run(self) -> dict:
         cfg = self.cfg
+        exp_dir = cfg.experiment_dir()
+        progress = ProgressWriter(exp_dir / PROGRESS_FILE)
+        progress.update(phase="pool", detail="generate or check the pool", run="", n_runs=0)
         catalog = prepare_catalog(cfg, ensure_pool(cfg))
         check_budget(cfg, catalog)
+        plan = [(name, seed) for name in cfg.strategy.names
+                for seed in (cfg.strategy.seeds if name == "random" else cfg.strategy.seeds[:1])]
+        loops = [ActiveLoop(cfg, catalog, name, seed, exp_dir / run_name(name, seed), progress)
+                 for name, seed in plan]
+        progress.update(n_runs=len(loops), steps_total=sum(lp.planned_steps() for lp in loops),
+                        steps_done=sum(len(lp.state.steps_done) for lp in loops))
         results = []
-        for name in cfg.strategy.names:
-            seeds = cfg.strategy.seeds if name == "random" else cfg.strategy.seeds[:1]
-            for seed in seeds:
-                run_dir = cfg.root_path() / "runs" / cfg.tracking.experiment / run_name(name, seed)
-                results.append(ActiveLoop(cfg, catalog, name, seed, run_dir).run())
+        for i, loop in enumerate(loops):
+            progress.update(run_index=i + 1, run=loop.state.run_name)
+            results.append(loop.run())
         summary = {"experiment": cfg.tracking.experiment, "catalog": str(catalog), "runs": results}
-        out = cfg.root_path() / "runs" / cfg.tracking.experiment / "summary.json"
+        out = exp_dir / "summary.json"
         out.write_text(json.dumps(summary, indent=1, default=float))
         summary["summary_path"] = str(out)
+        progress.update(phase="done", detail="", steps_done=progress.state.get("steps_total", 0))
         return summary
 
 
-def run_active_loop(cfg: Config) -> dict:
-    """Entry point of `activelo run` and jobs/active_loop.py: the whole job on (local) Ray."""
+def run_active_loop(cfg: Config, on_wait=None) -> dict:
+    """Entry point of `activelo run` and jobs/active_loop.py: the whole job on (local) Ray.
+
+    ``on_wait()`` is called about twice a second while the driver actor works (the console's
+    progress display reads ``<experiment dir>/progress.json`` then)."""
     import ray
 
     from activelo_dist.pipeline.preflight import preflight
@@ -433,7 +473,10 @@ def run_active_loop(cfg: Config) -> dict:
     cfg.root_path().mkdir(parents=True, exist_ok=True)
     actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
     driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
-    return ray.get(driver.run.remote())
+    ref = driver.run.remote()
+    while on_wait is not None and not ray.wait([ref], timeout=0.5)[0]:
+        on_wait()
+    return ray.get(ref)
 
 
 def catalog_table(path: Path) -> pa.Table:

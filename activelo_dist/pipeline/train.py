@@ -351,9 +351,10 @@ def train_model(
     """
     import ray
     from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
-    from ray.train.torch import TorchConfig, TorchTrainer
+    from ray.train.torch import TorchTrainer
 
     from activelo_dist.pipeline.ray_utils import init_ray
+    from activelo_dist.pipeline.train_backend import LoopbackTorchConfig
 
     t0 = time.perf_counter()
     # The Train controller polls its workers every 2 s by default; a round of a few seconds of
@@ -393,7 +394,7 @@ def train_model(
             failure_config=FailureConfig(max_failures=cfg.train.max_failures),
             checkpoint_config=CheckpointConfig(num_to_keep=cfg.train.checkpoints_to_keep),
         ),
-        torch_config=TorchConfig(backend="nccl" if cfg.train.use_gpu else "gloo"),
+        torch_config=LoopbackTorchConfig(backend="nccl" if cfg.train.use_gpu else "gloo"),
         datasets={"train": ray.data.from_items(rows)},
     )
     result = trainer.fit()

@@ -68,6 +68,8 @@ class QuietConsole:
         term_h.addFilter(lambda r: r.name.startswith("activelo_dist"))
         root.handlers = [file_h, term_h]
         root.setLevel(logging.INFO)
+        if getattr(self, "initial_status", ""):
+            self.status(self.initial_status, "initial")
         return self
 
     def __exit__(self, *exc) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from activelo_dist.cli.common import ConfigOpt, SetOpt, load
+from activelo_dist.cli.common import ConfigOpt, SetOpt, VerboseOpt, load, quiet
 
 METHODS_HELP = "icp-po2po, icp-po2pl, kiss-icp, vgicp"
 
@@ -56,6 +56,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         poses_out: Path = typer.Option(None, "--poses-out", help="Folder for the KITTI pose files "
                                        "(default: <out stem>_poses beside the JSON)."),
         force: bool = typer.Option(False, "--force", help="Replace an existing --out this command did not write."),
+        verbose: bool = VerboseOpt,
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
@@ -67,8 +68,9 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         out_json, poses_dir = _outputs(cfg, out, poses_out, predictor["label"])
         catalog_path = catalog or cfg.catalog_path()
         _check_outputs(out_json, "activelo evaluate", [catalog_path, checkpoint], force)
-        result = evaluate_predictor(cfg, predictor, catalog_path, split or cfg.evaluation.split,
-                                    poses_dir=poses_dir)
+        with quiet(cfg.root_path(), "evaluate", verbose, f"evaluate {predictor['label']}: predict every sequence"):
+            result = evaluate_predictor(cfg, predictor, catalog_path, split or cfg.evaluation.split,
+                                        poses_dir=poses_dir)
         _finish(cfg, result, out_json, "activelo evaluate")
 
     @app.command("baseline")
@@ -80,6 +82,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         poses_out: Path = typer.Option(None, "--poses-out", help="Folder for the KITTI pose files "
                                        "(default: <out stem>_poses beside the JSON)."),
         force: bool = typer.Option(False, "--force", help="Replace an existing --out this command did not write."),
+        verbose: bool = VerboseOpt,
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
@@ -92,6 +95,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         out_json, poses_dir = _outputs(cfg, out, poses_out, method)
         catalog_path = catalog or cfg.catalog_path()
         _check_outputs(out_json, "activelo baseline", [catalog_path], force)
-        result = evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog_path, split,
-                                    poses_dir=poses_dir)
+        with quiet(cfg.root_path(), "baseline", verbose, f"baseline {method}: register every sequence"):
+            result = evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog_path, split,
+                                        poses_dir=poses_dir)
         _finish(cfg, result, out_json, "activelo baseline")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from activelo_dist.cli.common import ConfigOpt, SetOpt, load
+from activelo_dist.cli.common import ConfigOpt, SetOpt, VerboseOpt, load, quiet
 
 
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
@@ -17,6 +17,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", "-o", help="SELECTION.json to write."),
         local: bool = typer.Option(False, "--local", help="Compute features in this process instead of Ray Data."),
         force: bool = typer.Option(False, "--force", help="Replace an existing --out that `activelo itss` did not write."),
+        verbose: bool = VerboseOpt,
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
@@ -32,7 +33,8 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
             check_output(out.parent / "features.parquet", "activelo itss", inputs=[catalog_path], force=force,
                          what="features cache")
         preflight(cfg)
-        res = run_itss(cfg, catalog_path, u, out, use_ray=not local)
+        with quiet(cfg.root_path(), "itss", verbose, "itss: features per sequence, then the exact selection"):
+            res = run_itss(cfg, catalog_path, u, out, use_ray=not local)
         gap = f", gap {res['gap']:.2e}" if res.get("gap") is not None else ""
         typer.echo(f"selected {res['selected']} (objective {res['objective']:.4f}, {res['status']}{gap}) "
                    f"from {res['pool_size']} sequences; excluded {len(res['excluded'])}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from activelo_dist.cli.common import ConfigOpt, SetOpt, load
+from activelo_dist.cli.common import ConfigOpt, SetOpt, VerboseOpt, load, quiet
 
 
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
@@ -21,6 +21,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                                          help="KITTI poses folder (00.txt…10.txt) for presets replaying KITTI "
                                               "(default: data.kitti_poses)."),
         no_ray: bool = typer.Option(False, "--no-ray", help="Generate in this process, without Ray."),
+        verbose: bool = VerboseOpt,
         config: list[Path] = ConfigOpt,
         overrides: list[str] = SetOpt,
     ) -> None:
@@ -32,16 +33,18 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
 
         cfg = load(config, overrides)
         t0 = time.perf_counter()
-        path = generate_pool(
-            preset or cfg.data.synth_preset,
-            out,
-            seed=cfg.data.synth_seed if seed is None else seed,
-            workers=workers,
-            kitti_poses=str(kitti_poses) if kitti_poses is not None else cfg.data.kitti_poses,
-            progress=True,
-            ray_cfg=cfg.ray.model_copy(update={"num_cpus": max(1, workers)}) if not cfg.ray.address else cfg.ray,
-            in_process=no_ray,
-        )
+        name = preset or cfg.data.synth_preset
+        with quiet(out, "synth", verbose, f"synth: generating the '{name}' pool into {out}"):
+            path = generate_pool(
+                preset or cfg.data.synth_preset,
+                out,
+                seed=cfg.data.synth_seed if seed is None else seed,
+                workers=workers,
+                kitti_poses=str(kitti_poses) if kitti_poses is not None else cfg.data.kitti_poses,
+                progress=True,
+                ray_cfg=cfg.ray.model_copy(update={"num_cpus": max(1, workers)}) if not cfg.ray.address else cfg.ray,
+                in_process=no_ray,
+            )
         typer.echo(summarize_catalog(read_catalog(path)))
         typer.echo(f"wrote {path} in {time.perf_counter() - t0:.1f} s")
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from activelo_dist.cli.common import ConfigOpt, SetOpt, load
+from activelo_dist.cli.common import ConfigOpt, SetOpt, VerboseOpt, load, quiet
 
 
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
@@ -19,6 +19,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         init: Path = typer.Option(None, "--init", help="Checkpoint to continue (weights, optimizer, global epoch)."),
         name: str = typer.Option("", "--name", help="Ray Train run name; the same name resumes that run "
                                                     "(default: train-<sequences hash>-e<target epoch>)."),
+        verbose: bool = VerboseOpt,
         config: list[Path] = ConfigOpt,
         set_: list[str] = SetOpt,
     ) -> None:
@@ -48,7 +49,9 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
             start = int(read_checkpoint(init).get("global_epoch", 0)) if init else 0
             h = hashlib.sha1(json.dumps([sorted(ids), str(init or "")]).encode()).hexdigest()[:8]
             name = f"train-{h}-e{start + epochs}"
-        res = train_model(cfg, catalog_path, ids, epochs, str(init) if init else None, run_name=name)
+        with quiet(cfg.root_path(), "train", verbose,
+                   f"train: {len(ids)} sequences, {epochs} epochs on {cfg.train.num_workers} Ray Train worker(s)"):
+            res = train_model(cfg, catalog_path, ids, epochs, str(init) if init else None, run_name=name)
         last = res["history"][-1] if res["history"] else {}
         extra = "".join(f", {k} {last[k]:.3f}" for k in ("t_err_m", "r_err_deg") if k in last)
         typer.echo(

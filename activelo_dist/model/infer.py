@@ -52,9 +52,9 @@ def plain_metadata(obj):
 
 def _unpickling_reason(exc: Exception) -> str:
     """The one informative line of torch's multi-line weights_only refusal."""
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    lines = [" ".join(ln.split()) for ln in str(exc).splitlines() if ln.strip()]
     for ln in lines:
-        if "Unsupported global" in ln or "Unsupported operand" in ln or "not an allowed global" in ln:
+        if "global" in ln.lower() or "unsupported" in ln.lower():
             return ln.removeprefix("WeightsUnpickler error: ")
     return lines[-1] if lines else type(exc).__name__
 

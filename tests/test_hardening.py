@@ -183,8 +183,8 @@ def test_row3_out_that_is_an_input_or_a_foreign_file_is_refused(tiny_pool, tmp_p
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     before = cat.read_bytes()
     root = f"storage.root={tmp_path / 'r'}"
-    msg = one_error_line(cli("itss", "--catalog", cat, "--out", cat, "--local", "--set", root,
-                             "--set", "tracking.enabled=false"))
+    msg = one_error_line(cli("itss", "--catalog", cat, "--out", cat, "--local", "--u", 1, "--set", root,
+                             "--set", "tracking.enabled=false", "--set", "itss.n_intervals=1"))
     assert "also an input" in msg and cat.read_bytes() == before
     msg = one_error_line(cli("baseline", "--method", "icp-po2po", "--catalog", cat, "--out", cat, "--set", root))
     assert "also an input" in msg and cat.read_bytes() == before
@@ -206,8 +206,9 @@ def test_row3_output_location_checked_before_any_work(tiny_pool, tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
     t0 = time.perf_counter()
-    msg = one_error_line(cli("itss", "--catalog", cat, "--out", blocker / "sel.json", "--local",
-                             "--set", f"storage.root={tmp_path / 'r'}", "--set", "tracking.enabled=false"))
+    msg = one_error_line(cli("itss", "--catalog", cat, "--out", blocker / "sel.json", "--local", "--u", 1,
+                             "--set", f"storage.root={tmp_path / 'r'}", "--set", "tracking.enabled=false",
+                             "--set", "itss.n_intervals=1"))
     assert str(blocker) in msg and "cannot create" in msg
     assert not (tmp_path / "r" / "features").exists()
     assert time.perf_counter() - t0 < 30
@@ -352,8 +353,9 @@ SECRET_URI = "http://alice:s3cr3t-pw@127.0.0.1:9/"  # discard port on the loopba
 
 
 def test_row7_itss_runs_preflight_and_the_password_is_not_printed(tiny_pool, tmp_path):
-    r = cli("itss", "--catalog", tiny_pool, "--out", tmp_path / "s.json", "--local",
-            "--set", f"storage.root={tmp_path / 'r'}", env={"ACTIVELO_MLFLOW_URI": SECRET_URI})
+    r = cli("itss", "--catalog", tiny_pool, "--out", tmp_path / "s.json", "--local", "--u", 1,
+            "--set", "itss.n_intervals=1", "--set", f"storage.root={tmp_path / 'r'}",
+            env={"ACTIVELO_MLFLOW_URI": SECRET_URI})
     msg = one_error_line(r)
     assert "preflight failed" in msg and "alice:***@127.0.0.1" in msg
     assert "s3cr3t" not in r.stderr + r.stdout

@@ -42,7 +42,7 @@ for _name in _COMMAND_MODULES:
 def _oserror_line(exc: OSError) -> str:
     """``PermissionError: [Errno 13] …: 'x'`` → ``x: permission denied``: the file and what was wrong."""
     name = exc.filename if exc.filename is not None else ""
-    what = (exc.strerror or str(exc)).lower() if exc.strerror else str(exc)
+    what = exc.strerror.lower() if exc.strerror else str(exc)
     return f"{name}: {what}" if name else what
 
 

@@ -37,10 +37,10 @@ def checkpoint_file(path: str | Path) -> Path:
 def plain_metadata(obj):
     """``obj`` with numpy scalars/arrays turned into Python numbers/lists, so that a checkpoint holds
     only tensors and plain containers and loads with ``torch.load(weights_only=True)``."""
-    if isinstance(obj, torch.Tensor) or obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj.item() if isinstance(obj, np.generic) else obj
-    if isinstance(obj, np.generic):
+    if isinstance(obj, np.generic):  # before the float check: np.float64 is a float
         return obj.item()
+    if isinstance(obj, torch.Tensor) or obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, dict):

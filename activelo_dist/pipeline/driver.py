@@ -421,8 +421,11 @@ class LoopDriver:
 
     def __init__(self, cfg_dict: dict):
         from activelo_dist.config import Config as _Config
+        from activelo_dist.redact import RedactingFormatter
 
-        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+        handler = logging.StreamHandler()  # this actor's lines reach run.log / the driver: credentials masked
+        handler.setFormatter(RedactingFormatter("%(levelname)s %(name)s: %(message)s"))
+        logging.basicConfig(level=logging.INFO, handlers=[handler])
         self.cfg = _Config.model_validate(cfg_dict)
 
     def run(self) -> dict:

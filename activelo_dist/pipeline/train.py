@@ -37,7 +37,7 @@ from activelo_dist.config import Config
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
 from activelo_dist.errors import DataError, StorageError
 from activelo_dist.model.augment import augment_source, perturb
-from activelo_dist.model.infer import CHECKPOINT_FILE, read_checkpoint
+from activelo_dist.model.infer import CHECKPOINT_FILE, plain_metadata, read_checkpoint
 from activelo_dist.model.loss import LossParams, loss_params, odometry_loss
 from activelo_dist.model.net import NetParams, OdometryNet, model_params
 from activelo_dist.model.pairs import PairLoader, training_pairs
@@ -99,7 +99,7 @@ def save_checkpoint(directory: str | Path, model, optimizer, net_params: NetPara
             "preprocess": pre,
             "optimizer_state": optimizer.state_dict(),
             "global_epoch": int(global_epoch),
-            "history": history,
+            "history": plain_metadata(history),  # loads with weights_only=True
         },
         tmp,
     )
@@ -377,9 +377,10 @@ def train_model(
     """
     import ray
     from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
-    from ray.train.torch import TorchConfig, TorchTrainer
+    from ray.train.torch import TorchTrainer
 
     from activelo_dist.pipeline.ray_utils import init_ray
+    from activelo_dist.pipeline.train_backend import LoopbackTorchConfig
 
     t0 = time.perf_counter()
     # The Train controller polls its workers every 2 s by default; a round of a few seconds of
@@ -419,7 +420,7 @@ def train_model(
             failure_config=FailureConfig(max_failures=cfg.train.max_failures),
             checkpoint_config=CheckpointConfig(num_to_keep=cfg.train.checkpoints_to_keep),
         ),
-        torch_config=TorchConfig(backend="nccl" if cfg.train.use_gpu else "gloo"),
+        torch_config=LoopbackTorchConfig(backend="nccl" if cfg.train.use_gpu else "gloo"),
         datasets={"train": ray.data.from_items(rows)},
     )
     result = trainer.fit()

@@ -121,8 +121,9 @@ def test_evaluation_passes_constant_velocity_to_the_net(tmp_path, monkeypatch):
 
     monkeypatch.setattr(infer, "predict_sequence", fake_predict_sequence)
     monkeypatch.setattr(ev, "_load_model", lambda path: (None, {"preprocess": {}}))
-    ck = tmp_path / "model.pt"
-    ck.write_bytes(b"x")
+    from pathlib import Path
+
+    ck = Path(__file__).resolve().parents[1] / "models" / "synthetic-benchmark.pt"  # a real checkpoint: checked up front
     cfg = load_config([], [f"storage.root={tmp_path}"])
     pred = ev.checkpoint_predictor(cfg, ck)
     assert pred["init"] == "constant_velocity"

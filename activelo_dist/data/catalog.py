@@ -2,6 +2,10 @@
 
 Columns (DESIGN.md): sequence_id, root, domain, weather, snow_rate, n_dynamic, n_frames,
 n_scans, length_m, split (pool|test), group. Extra columns are allowed and kept.
+
+A catalog is either one parquet file or a folder of parquet shards (``part-00000.parquet``, …,
+one per shard as a cluster job writes them); ``read_catalog`` accepts both and every command
+goes through it. Shards are read in file-name order, so row order is reproducible.
 """
 
 from __future__ import annotations
@@ -10,8 +14,8 @@ import logging
 import os
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from activelo_dist.data.kitti import KittiSequence
@@ -39,11 +43,12 @@ DEFAULTS = {"domain": "general", "weather": "clear", "snow_rate": 0.0, "n_dynami
 SPLITS = ("pool", "test")
 
 
-def _check_unique(ids: list[str], source: str) -> None:
-    seen: set[str] = set()
-    dups = sorted({i for i in ids if i in seen or seen.add(i)})
-    if dups:
-        raise DataError(f"{source}: duplicate sequence ids {dups[:10]} (each sequence_id must appear once)")
+def _check_unique(ids: pa.ChunkedArray, source: str) -> None:
+    if pc.count_distinct(ids).as_py() == len(ids):
+        return
+    counts = pc.value_counts(ids).flatten()
+    dups = sorted(v.as_py() for v, c in zip(counts[0], counts[1], strict=True) if c.as_py() > 1)
+    raise DataError(f"{source}: duplicate sequence ids {dups[:10]} (each sequence_id must appear once)")
 
 
 def validate_catalog(table: pa.Table, source: str = "catalog") -> pa.Table:
@@ -62,8 +67,8 @@ def validate_catalog(table: pa.Table, source: str = "catalog") -> pa.Table:
             raise DataError(f"{source}: column '{field.name}' has {cols[field.name].null_count} null values")
     extra = [c for c in table.column_names if c not in cols]
     out = pa.table({**cols, **{c: table.column(c) for c in extra}})
-    _check_unique(out.column("sequence_id").to_pylist(), source)
-    bad_split = sorted(set(out.column("split").to_pylist()) - set(SPLITS))
+    _check_unique(out.column("sequence_id"), source)
+    bad_split = sorted(set(pc.unique(out.column("split")).to_pylist()) - set(SPLITS))
     if bad_split:
         raise DataError(f"{source}: unknown split values {bad_split}; expected one of {list(SPLITS)}")
     return out
@@ -93,14 +98,66 @@ def write_catalog(table: pa.Table, path: str | Path) -> Path:
     return path
 
 
-def read_catalog(path: str | Path) -> pa.Table:
+SHARD_PATTERN = "part-{:05d}.parquet"
+
+
+def write_catalog_shards(table: pa.Table, folder: str | Path, rows_per_shard: int) -> list[Path]:
+    """Write a catalog as a folder of parquet shards of ``rows_per_shard`` rows each (atomically per
+    shard); stale ``part-*.parquet`` shards of an earlier, larger write are removed."""
+    if rows_per_shard < 1:
+        raise DataError(f"{folder}: rows_per_shard must be >= 1, got {rows_per_shard}")
+    folder = Path(folder)
+    if folder.is_file():
+        raise DataError(f"{folder}: is a file; a sharded catalog is written to a folder")
+    table = validate_catalog(table, str(folder))
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k, start in enumerate(range(0, table.num_rows, rows_per_shard)):
+        path = folder / SHARD_PATTERN.format(k)
+        tmp = path.with_name(path.name + ".tmp")
+        pq.write_table(table.slice(start, rows_per_shard), tmp)
+        os.replace(tmp, path)
+        paths.append(path)
+    keep = {p.name for p in paths}
+    for stale in folder.glob("part-*.parquet"):
+        if stale.name not in keep:
+            stale.unlink()
+    return paths
+
+
+def catalog_files(path: str | Path) -> list[Path]:
+    """The parquet file(s) of a catalog: the file itself, or a folder's ``*.parquet`` in name order."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: catalog not found (build one with 'activelo data catalog' or 'activelo data synth')")
+    if path.is_file():
+        return [path]
+    if path.is_dir():
+        files = sorted(p for p in path.glob("*.parquet") if p.is_file())
+        if not files:
+            raise DataError(f"{path}: catalog folder holds no *.parquet shard")
+        return files
+    raise DataError(f"{path}: catalog not found (build one with 'activelo data catalog' or 'activelo data synth')")
+
+
+def catalog_exists(path: str | Path) -> bool:
+    """A catalog file, or a folder with at least one parquet shard."""
+    path = Path(path)
+    return path.is_file() or (path.is_dir() and any(path.glob("*.parquet")))
+
+
+def read_catalog(path: str | Path) -> pa.Table:
+    """A catalog file or a folder of shards → one validated table (ids unique across shards)."""
+    parts = []
+    for f in catalog_files(path):
+        try:
+            parts.append(validate_catalog(pq.read_table(f), str(f)))
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise DataError(f"{f}: not a readable parquet catalog ({exc})") from None
+    if len(parts) == 1:
+        return parts[0]
     try:
-        table = pq.read_table(path)
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise DataError(f"{path}: not a readable parquet catalog ({exc})") from None
+        table = pa.concat_tables(parts, promote_options="default")
+    except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+        raise DataError(f"{path}: shards with incompatible extra columns ({exc})") from None
     return validate_catalog(table, str(path))
 
 
@@ -150,27 +207,40 @@ def build_catalog(
     return make_catalog(rows)
 
 
-def summarize_catalog(table: pa.Table) -> str:
-    """Readable summary: sequences per split/group/weather, frames, scans, length."""
-    d = table.to_pydict()
-    n = len(d["sequence_id"])
-    lines = [f"{n} sequences, {sum(d['n_frames'])} poses, {sum(d['n_scans'])} scans, {sum(d['length_m']) / 1000:.2f} km"]
-    keys = sorted({(s, g, w) for s, g, w in zip(d["split"], d["group"], d["weather"], strict=True)})
+SUMMARY_MAX_SEQUENCES = 50  # per-sequence lines of the summary; larger catalogs list the first ones
+
+
+def summarize_catalog(table: pa.Table, max_sequences: int = SUMMARY_MAX_SEQUENCES) -> str:
+    """Readable summary: sequences per split/group/weather, frames, scans, length.
+
+    Columnar (one group-by), so a 10⁶-row catalog summarises in well under a second; the
+    per-sequence listing stops after ``max_sequences`` lines and says how many it left out.
+    """
+    n = table.num_rows
+    tot = {c: pc.sum(table.column(c)).as_py() or 0 for c in ("n_frames", "n_scans", "length_m")}
+    lines = [f"{n} sequences, {tot['n_frames']} poses, {tot['n_scans']} scans, {tot['length_m'] / 1000:.2f} km"]
+    g = table.group_by(["split", "group", "weather"]).aggregate(
+        [("sequence_id", "count"), ("n_frames", "sum"), ("n_scans", "sum"), ("length_m", "sum"),
+         ("snow_rate", "min"), ("snow_rate", "max")]
+    ).sort_by([("split", "ascending"), ("group", "ascending"), ("weather", "ascending")])
     lines.append(f"{'split':<6} {'group':<10} {'weather':<8} {'seqs':>5} {'poses':>8} {'scans':>7} {'km':>8} {'snow mm/h':>10}")
-    for s, g, w in keys:
-        idx = [i for i in range(n) if (d["split"][i], d["group"][i], d["weather"][i]) == (s, g, w)]
-        snow = [d["snow_rate"][i] for i in idx]
+    for r in g.to_pylist():
+        lo, hi = r["snow_rate_min"], r["snow_rate_max"]
         lines.append(
-            f"{s:<6} {g or '-':<10} {w:<8} {len(idx):>5} {sum(d['n_frames'][i] for i in idx):>8} "
-            f"{sum(d['n_scans'][i] for i in idx):>7} {sum(d['length_m'][i] for i in idx) / 1000:>8.2f} "
-            f"{(f'{min(snow):.1f}-{max(snow):.1f}' if max(snow) > 0 else '-'):>10}"
+            f"{r['split']:<6} {r['group'] or '-':<10} {r['weather']:<8} {r['sequence_id_count']:>5} "
+            f"{r['n_frames_sum']:>8} {r['n_scans_sum']:>7} {r['length_m_sum'] / 1000:>8.2f} "
+            f"{(f'{lo:.1f}-{hi:.1f}' if hi > 0 else '-'):>10}"
         )
     lines.append("")
     lines.append(f"{'sequence':<14} {'split':<5} {'group':<9} {'domain':<8} {'weather':<7} {'poses':>6} {'scans':>6} {'length m':>9}")
-    order = np.lexsort((np.asarray(d["sequence_id"]), np.asarray(d["split"])))
-    for i in order:
+    cols = ["sequence_id", "split", "group", "domain", "weather", "n_frames", "n_scans", "length_m"]
+    order = pc.sort_indices(table, sort_keys=[("split", "ascending"), ("sequence_id", "ascending")])
+    shown = table.select(cols).take(order[:max_sequences]) if n > max_sequences else table.select(cols).take(order)
+    for r in shown.to_pylist():
         lines.append(
-            f"{d['sequence_id'][i]:<14} {d['split'][i]:<5} {d['group'][i] or '-':<9} {d['domain'][i]:<8} "
-            f"{d['weather'][i]:<7} {d['n_frames'][i]:>6} {d['n_scans'][i]:>6} {d['length_m'][i]:>9.1f}"
+            f"{r['sequence_id']:<14} {r['split']:<5} {r['group'] or '-':<9} {r['domain']:<8} "
+            f"{r['weather']:<7} {r['n_frames']:>6} {r['n_scans']:>6} {r['length_m']:>9.1f}"
         )
+    if n > max_sequences:
+        lines.append(f"… {n - max_sequences} more sequences (not listed)")
     return "\n".join(lines)

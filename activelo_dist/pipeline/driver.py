@@ -341,8 +341,10 @@ def flatten_eval(res: dict) -> dict:
 # ---------------------------------------------------------------------------------------------
 def ensure_pool(cfg: Config) -> Path:
     """The catalog path; generates the configured synthetic pool first when it is absent."""
+    from activelo_dist.data.catalog import catalog_exists
+
     path = cfg.catalog_path()
-    if path.is_file():
+    if catalog_exists(path):  # one parquet file or a folder of shards
         return path
     if not cfg.data.synth_preset:
         raise ConfigError(f"{path}: catalog not found and data.synth_preset is empty (nothing to generate)")

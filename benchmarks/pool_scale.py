@@ -1,0 +1,428 @@
+"""Large pools end to end: N tiny sequences through catalog, ITSS features, selection, AIS scoring
+and one driver round's bookkeeping, with wall time, sequences/s, driver peak RSS and the fixed
+cost per sequence of every stage.
+
+    python benchmarks/pool_scale.py --sizes 1000,10000 --work /work/scratch13/pool_scale
+
+The pool: ``--scans`` scans of ~``--points`` points per sequence in the KITTI layout. A few base
+sequences are ray-cast-free synthetic scenes (floor, walls, poles) seen from a short drive; the
+N sequences replicate them under new ids (scans hard-linked, so the pool costs inodes, not
+bytes) with their own perturbed poses (a random rigid placement plus centimetre noise per
+frame, so every sequence has its own s_o and speed). Every stage runs in a fresh process (the
+stage's "driver"), so its peak RSS and CPU time are its own:
+
+- catalog:   ``activelo data catalog ROOT --out ROOT/catalog --shard-rows S`` (a sharded catalog;
+             every later stage reads the folder)
+- features:  ``pipeline.features.compute_features`` on local Ray (Ray Data, 2 CPUs)
+- selection: ``pipeline.itss.run_itss`` on the cached features (exact reduction, MLflow logging)
+- scoring:   ``pipeline.scoring.score_sequences`` over the whole pool (Ray Data actor pool),
+             with an untrained net's checkpoint
+- round:     one driver round's bookkeeping (``ActiveLoop.select`` on the scores: rank, state
+             write, MLflow logging of the round)
+
+Fixed cost per sequence: driver = driver CPU seconds / N; worker = (wall × CPUs of the stage −
+the per-scan work) / N, where the per-scan work is measured inside the job (features: each
+row's trajectory + s_o seconds) or in-process on a sample of sequences (scoring). The last
+stdout line is one JSON object (name → value, units in the names).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+STAGES = ("catalog", "features", "selection", "scoring", "round")
+N_BASE = 4  # distinct base sequences the pool replicates
+logger = logging.getLogger("pool_scale")
+
+
+# ---------------------------------------------------------------------------------------------
+# the pool
+# ---------------------------------------------------------------------------------------------
+def _base_scene(rng: np.random.Generator, n: int) -> np.ndarray:
+    """World points: a floor, two walls and a few poles (planar structure for s_o and normals)."""
+    k = n // 4
+    floor = np.c_[rng.uniform(-30, 30, k), rng.uniform(-15, 15, k), np.full(k, -1.7) + rng.normal(0, 0.02, k)]
+    wall_a = np.c_[rng.uniform(-30, 30, k), np.full(k, 8.0 + rng.uniform(-2, 2)), rng.uniform(-1.7, 4, k)]
+    wall_b = np.c_[rng.uniform(-30, 30, k), np.full(k, -7.0 + rng.uniform(-2, 2)), rng.uniform(-1.7, 4, k)]
+    m = n - 3 * k
+    centres = rng.uniform([-25, -6], [25, 6], (6, 2))
+    c = centres[rng.integers(0, len(centres), m)]
+    ang = rng.uniform(0, 2 * np.pi, m)
+    poles = np.c_[c[:, 0] + 0.3 * np.cos(ang), c[:, 1] + 0.3 * np.sin(ang), rng.uniform(-1.7, 3, m)]
+    return np.vstack([floor, wall_a, wall_b, poles])
+
+
+def _yaw_pose(x: float, y: float, yaw: float) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = x, y
+    return T
+
+
+def make_base(out: Path, n_scans: int, n_points: int, seed: int = 0) -> list[dict]:
+    """N_BASE base sequences: their scans (sensor frame) as .bin files and their poses."""
+    rng = np.random.default_rng(seed)
+    bases = []
+    for b in range(N_BASE):
+        world = _base_scene(rng, 3 * n_points)
+        step = rng.uniform(0.6, 1.6)  # m per frame (6-16 m/s at 10 Hz)
+        yaw_rate = rng.uniform(-0.05, 0.05)
+        T = np.stack([_yaw_pose(f * step, 0.0, f * yaw_rate) for f in range(n_scans)])  # [S, 4, 4]
+        files = []
+        for f in range(n_scans):
+            local = (np.linalg.inv(T[f]) @ np.c_[world, np.ones(len(world))].T).T[:, :3]
+            keep = np.flatnonzero(np.linalg.norm(local[:, :2], axis=1) < 25.0)
+            keep = rng.choice(keep, size=min(n_points, len(keep)), replace=False)
+            pts = np.c_[local[keep], rng.uniform(0, 1, len(keep))].astype(np.float32)
+            p = out / f"base{b}_{f:06d}.bin"
+            pts.tofile(p)
+            files.append(p)
+        bases.append({"T_world_lidar": T, "files": files})
+    return bases
+
+
+def make_pool(root: Path, n: int, n_scans: int = 3, n_points: int = 2000, seed: int = 0) -> Path:
+    """A KITTI-layout pool of ``n`` sequences ``p0000000…`` replicating the base sequences."""
+    from activelo_dist.data.kitti import write_sequence_meta
+
+    root = Path(root)
+    base_dir = root / "_base"
+    base_dir.mkdir(parents=True, exist_ok=True)
+    bases = make_base(base_dir, n_scans, n_points, seed)
+    rng = np.random.default_rng(seed + 1)
+    for i in range(n):
+        sid = f"p{i:07d}"
+        b = bases[i % N_BASE]
+        place = _yaw_pose(*rng.uniform(-1000, 1000, 2), rng.uniform(-np.pi, np.pi))
+        noise = np.tile(np.eye(4), (n_scans, 1, 1))
+        noise[:, :3, 3] = rng.normal(0, 0.03, (n_scans, 3))  # 3 cm per frame: own s_o and speed
+        write_sequence_meta(root, sid, place @ b["T_world_lidar"] @ noise)
+        vel = root / "sequences" / sid / "velodyne"
+        vel.mkdir(parents=True, exist_ok=True)
+        for f, src in enumerate(b["files"]):
+            dst = vel / f"{f:06d}.bin"
+            try:
+                os.link(src, dst)
+            except OSError:  # a filesystem without hard links: copy
+                shutil.copyfile(src, dst)
+    return root
+
+
+# ---------------------------------------------------------------------------------------------
+# one stage in this process (the stage's driver)
+# ---------------------------------------------------------------------------------------------
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _config(work: Path, overrides: list[str]):
+    from activelo_dist.config import load_config
+
+    return load_config([], [f"storage.root={work / 'root'}", f"data.catalog={work / 'pool' / 'catalog'}",
+                            "ray.num_cpus=2", "itss.u=6", "ais.h=5", *overrides])
+
+
+def _stage_features(cfg, work: Path, n: int) -> dict:
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.data.features_io import feature_params_from_config
+    from activelo_dist.pipeline.features import cache_key, compute_features, write_features
+    from activelo_dist.pipeline.itss import pool_rows
+    from activelo_dist.pipeline.ray_utils import init_ray
+
+    init_ray(cfg.ray)
+    catalog = read_catalog(cfg.catalog_path())
+    pool = pool_rows(catalog, cfg.itss.domain, str(cfg.catalog_path()))
+    params = feature_params_from_config(cfg.itss, cfg.data)
+    cpu0, t0 = _cpu_s(), time.perf_counter()
+    table = compute_features(pool, params, use_ray=True, ray_cfg=cfg.ray)
+    write_features(table, work / "itss" / "features.parquet", cache_key(pool, params))
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    work_s = float(np.nansum(table.column("outlier_seconds").to_numpy()) + np.nansum(table.column("trajectory_seconds").to_numpy()))
+    errors = int(sum(1 for e in table.column("error").to_pylist() if e))
+    return {"wall_s": wall, "driver_cpu_s": cpu, "worker_cpus": cfg.ray.num_cpus, "scan_work_s": work_s,
+            "rows": table.num_rows, "errors": errors}
+
+
+def _stage_selection(cfg, work: Path, n: int) -> dict:
+    from activelo_dist.pipeline.itss import run_itss
+
+    cpu0, t0 = _cpu_s(), time.perf_counter()
+    res = run_itss(cfg, cfg.catalog_path(), cfg.itss.u, work / "itss" / "selection.json", use_ray=True)
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    if not res["features_reused"]:
+        raise RuntimeError("selection stage recomputed the features (cache key mismatch)")
+    return {"wall_s": wall, "driver_cpu_s": cpu, "selected": len(res["selected"]), "pool_size": res["pool_size"],
+            "solve_s": res["solve_seconds"]}
+
+
+def _checkpoint(cfg, work: Path) -> Path:
+    import torch
+
+    from activelo_dist.model.net import build_model, model_params
+    from activelo_dist.pipeline.train import save_checkpoint
+
+    ckpt = work / "ckpt"
+    if not (ckpt / "model.pt").is_file():
+        ckpt.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(0)
+        model = build_model(cfg.model)  # untrained: enough to measure the overheads
+        save_checkpoint(ckpt, model, torch.optim.Adam(model.parameters()), model_params(cfg.model), {}, 0, [])
+    return ckpt
+
+
+def _scan_work_per_sequence(cfg, ckpt: Path, catalog, k: int = 12) -> float:
+    """Seconds of pure scoring work per sequence, in this process (no Ray, no disk cache)."""
+    from activelo_dist.model.scoring import SequenceScorer
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+
+    kw = scorer_kwargs(cfg, str(ckpt), 0, 0)
+    kw["cache_root"] = None
+    scorer = SequenceScorer(**kw, stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
+    sub = catalog.slice(0, k + 2).select(["root", "sequence_id"]).to_pydict()
+    rows = [{c: np.asarray(v[i:i + 1]) for c, v in sub.items()} for i in range(len(sub["root"]))]
+    for r in rows[:2]:  # warm-up (torch, open3d)
+        scorer(r)
+    t0 = time.perf_counter()
+    for r in rows[2:]:
+        scorer(r)
+    return (time.perf_counter() - t0) / max(1, len(rows) - 2)
+
+
+def _stage_scoring(cfg, work: Path, n: int) -> dict:
+    import pyarrow.compute as pc
+
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.pipeline.ray_utils import init_ray
+    from activelo_dist.pipeline.scoring import score_sequences, write_scores
+
+    ckpt = _checkpoint(cfg, work)
+    catalog = read_catalog(cfg.catalog_path())
+    per_seq = _scan_work_per_sequence(cfg, ckpt, catalog)
+    init_ray(cfg.ray)
+    ids = catalog.filter(pc.equal(catalog.column("split"), "pool")).column("sequence_id").to_pylist()
+    cpu0, t0 = _cpu_s(), time.perf_counter()
+    table = score_sequences(cfg, str(ckpt), catalog, ids, 0, seed=0, num_actors=cfg.ais.num_actors)
+    write_scores(table, work / "scores_round00.parquet")
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    n_pairs = int(pc.sum(table.column("n_pairs")).as_py())
+    return {"wall_s": wall, "driver_cpu_s": cpu, "worker_cpus": cfg.ais.num_actors * cfg.ais.cpus_per_actor,
+            "scan_work_s": per_seq * len(ids), "scan_work_per_seq_ms": 1e3 * per_seq, "rows": table.num_rows,
+            "pairs": n_pairs}
+
+
+def _stage_round(cfg, work: Path, n: int) -> dict:
+    """One round's driver bookkeeping: S_init in the state, rank the scores, add the top h, persist, log."""
+    from activelo_dist.pipeline.driver import ActiveLoop
+
+    sel = json.loads((work / "itss" / "selection.json").read_text())
+    run_dir = work / "root" / "runs" / "scale" / "activelo-s0"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    cpu0, t0 = _cpu_s(), time.perf_counter()
+    loop = ActiveLoop(cfg, cfg.catalog_path(), "activelo", 0, run_dir)
+    tracker = loop._tracker()
+    tracker.start("activelo", 0)
+    loop.state.selected = [{"sequence_id": s, "round": 0, "reason": "itss", "score": sel["scores"][s]}
+                           for s in sel["selected"]]
+    tracker.log_selection(0, loop.state.selected)
+    loop._mark("init")
+    rec = loop.state.round_record(0)
+    rec["scores_path"] = str(work / "scores_round00.parquet")
+    t_sel = time.perf_counter()
+    loop.select(0)  # read scores, rank, top h, log the selection, write the state
+    tracker.log_round(0, {"n_selected": len(loop.state.selected), "budget_pct": loop.budget_pct(),
+                          **loop._cost_metrics(0)})
+    n_remaining = len(loop.remaining_ids())
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    return {"wall_s": wall, "driver_cpu_s": cpu, "select_s": time.perf_counter() - t_sel,
+            "selected": len(loop.state.selected), "remaining": n_remaining,
+            "state_kb": loop.state_path.stat().st_size / 1024.0}
+
+
+def run_stage(stage: str, work: Path, n: int, overrides: list[str]) -> dict:
+    cfg = _config(work, overrides)
+    fn = {"features": _stage_features, "selection": _stage_selection, "scoring": _stage_scoring,
+          "round": _stage_round}[stage]
+    out = fn(cfg, work, n)
+    out["driver_peak_rss_mb"] = _peak_rss_mb()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the benchmark: a pool per size, every stage in its own process
+# ---------------------------------------------------------------------------------------------
+def _child_env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("OMP_NUM_THREADS", "1")
+    env.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    for k in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI"):
+        env.pop(k, None)
+    return env
+
+
+def _run_child(cmd: list[str], timeout_s: float) -> tuple[subprocess.CompletedProcess, float]:
+    """Run a command; its output and wall time (its own figures come in its last stdout line)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_child_env(), cwd=REPO, text=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise RuntimeError(f"{' '.join(cmd)}: timed out after {timeout_s} s\n{err[-3000:]}") from None
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+        raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}\n{err[-3000:]}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err), wall
+
+
+def _catalog_stage(pool: Path, n: int, shard_rows: int, timeout_s: float) -> dict:
+    """``activelo data catalog`` in its own process: its own peak RSS and CPU from wait4."""
+    out = pool / "catalog"
+    cmd = [sys.executable, "-c", "from activelo_dist.cli import main; main()", "data", "catalog", str(pool),
+           "--out", str(out), "--shard-rows", str(shard_rows)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_child_env(), cwd=REPO)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise RuntimeError(f"catalog: timed out after {timeout_s} s") from None
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+        raise RuntimeError(f"catalog: exit {proc.returncode}\n{stderr.decode()[-3000:]}")
+    shards = sorted(out.glob("*.parquet"))
+    return {"wall_s": wall, "shards": len(shards), "stdout_lines": stdout.decode().count("\n")}
+
+
+def measure(n: int, work: Path, overrides: list[str], stages: list[str], shard_rows: int, timeout_s: float,
+            n_scans: int, n_points: int) -> dict:
+    work.mkdir(parents=True, exist_ok=True)
+    pool = work / "pool"
+    res: dict[str, dict] = {}
+    if not (pool / "_done").is_file():
+        if pool.exists():
+            shutil.rmtree(pool)
+        t0 = time.perf_counter()
+        make_pool(pool, n, n_scans, n_points)
+        (pool / "_done").write_text(str(n))
+        res["generate"] = {"wall_s": time.perf_counter() - t0}
+        logger.info("N=%d: pool generated in %.1f s", n, res["generate"]["wall_s"])
+    for stage in stages:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if stage == "catalog":
+            r = _catalog_stage(pool, n, shard_rows, timeout_s)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            r["driver_cpu_s"] = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+            # RUSAGE_CHILDREN maxrss is the largest reaped child so far: exact when the catalog
+            # stage runs first in this process (it does: STAGES order), an upper bound otherwise.
+            r["driver_peak_rss_mb"] = after.ru_maxrss / 1024.0
+        else:
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--stage", stage, "--work", str(work), "--n", str(n)]
+            for o in overrides:
+                cmd += ["--set", o]
+            cp, wall_total = _run_child(cmd, timeout_s)
+            r = json.loads(cp.stdout.strip().splitlines()[-1])
+            r["process_wall_s"] = wall_total
+        res[stage] = r
+        logger.info("N=%d %s: %s", n, stage, json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}))
+    return res
+
+
+def _tag(n: int) -> str:
+    e = int(round(np.log10(n)))
+    return f"1e{e}" if 10 ** e == n else str(n)
+
+
+def summarise(results: dict[int, dict]) -> dict:
+    """Flat name → value (units in the names) for every size and stage."""
+    out: dict[str, float] = {}
+    for n, res in sorted(results.items()):
+        t = _tag(n)
+        if "generate" in res:
+            out[f"generate_{t}_s"] = round(res["generate"]["wall_s"], 2)
+        for stage in STAGES:
+            r = res.get(stage)
+            if r is None:
+                continue
+            out[f"{stage}_{t}_s"] = round(r["wall_s"], 3)
+            out[f"{stage}_{t}_seq_per_s"] = round(n / r["wall_s"], 1)
+            out[f"{stage}_{t}_driver_peak_rss_mb"] = round(r["driver_peak_rss_mb"], 1)
+            out[f"{stage}_{t}_driver_ms_per_seq"] = round(1e3 * r["driver_cpu_s"] / n, 4)
+            if "worker_cpus" in r:
+                overhead = (r["wall_s"] * r["worker_cpus"] - r["scan_work_s"]) / n
+                out[f"{stage}_{t}_worker_overhead_ms_per_seq"] = round(1e3 * overhead, 3)
+                out[f"{stage}_{t}_scan_work_ms_per_seq"] = round(1e3 * r["scan_work_s"] / n, 3)
+            if stage == "round":
+                out[f"round_{t}_state_kb"] = round(r["state_kb"], 2)
+    sizes = sorted(results)
+    if len(sizes) >= 2:
+        lo, hi = sizes[0], sizes[-1]
+        tl, th = _tag(lo), _tag(hi)
+        for stage in STAGES:
+            a, b = results[lo].get(stage), results[hi].get(stage)
+            if a is None or b is None:
+                continue
+            out[f"{stage}_rss_ratio_{th}_vs_{tl}"] = round(b["driver_peak_rss_mb"] / a["driver_peak_rss_mb"], 3)
+            # marginal cost: what one more sequence adds (startup constants cancel)
+            out[f"{stage}_marginal_wall_ms_per_seq"] = round(1e3 * (b["wall_s"] - a["wall_s"]) / (hi - lo), 4)
+            out[f"{stage}_marginal_driver_ms_per_seq"] = round(1e3 * (b["driver_cpu_s"] - a["driver_cpu_s"]) / (hi - lo), 4)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="1000,10000", help="comma-separated pool sizes N")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/pool_scale"), help="scratch folder (pools, stores)")
+    ap.add_argument("--stages", default=",".join(STAGES))
+    ap.add_argument("--scans", type=int, default=3, help="scans per sequence")
+    ap.add_argument("--points", type=int, default=2000, help="points per scan")
+    ap.add_argument("--shard-rows", type=int, default=10_000, help="rows per catalog shard")
+    ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per stage")
+    ap.add_argument("--keep", action="store_true", help="keep the pools (default: delete when done)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], help="config override (repeatable)")
+    ap.add_argument("--stage", help=argparse.SUPPRESS)
+    ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.stage is None else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if args.stage:  # child: one stage, one JSON line
+        print(json.dumps(run_stage(args.stage, args.work, args.n, args.overrides)))
+        return
+    stages = [s for s in args.stages.split(",") if s]
+    unknown = sorted(set(stages) - set(STAGES))
+    if unknown:
+        ap.error(f"unknown stages {unknown}; choose from {list(STAGES)}")
+    stages = [s for s in STAGES if s in stages]
+    results = {}
+    for n in (int(float(s)) for s in args.sizes.split(",")):
+        work = args.work / f"n{n}"
+        try:
+            results[n] = measure(n, work, args.overrides, stages, args.shard_rows, args.timeout, args.scans, args.points)
+        finally:
+            if not args.keep and work.exists():
+                shutil.rmtree(work, ignore_errors=True)
+    print(json.dumps(summarise(results)))
+
+
+if __name__ == "__main__":
+    main()

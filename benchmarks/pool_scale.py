@@ -295,23 +295,27 @@ def _run_child(cmd: list[str], timeout_s: float) -> tuple[subprocess.CompletedPr
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err), wall
 
 
+# The CLI in a child that reports its own peak RSS and CPU at exit (typer ends with SystemExit).
+_CLI_WITH_USAGE = (
+    "import atexit, json, resource, sys\n"
+    "def _usage():\n"
+    "    r = resource.getrusage(resource.RUSAGE_SELF)\n"
+    "    sys.stderr.write('POOL_SCALE_USAGE ' + json.dumps({'cpu_s': r.ru_utime + r.ru_stime, 'rss_kb': r.ru_maxrss}) + '\\n')\n"
+    "atexit.register(_usage)\n"
+    "from activelo_dist.cli import main\n"
+    "main()\n"
+)
+
+
 def _catalog_stage(pool: Path, n: int, shard_rows: int, timeout_s: float) -> dict:
-    """``activelo data catalog`` in its own process: its own peak RSS and CPU from wait4."""
+    """``activelo data catalog`` in its own process (its own peak RSS and CPU)."""
     out = pool / "catalog"
-    cmd = [sys.executable, "-c", "from activelo_dist.cli import main; main()", "data", "catalog", str(pool),
-           "--out", str(out), "--shard-rows", str(shard_rows)]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_child_env(), cwd=REPO)
-    try:
-        stdout, stderr = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise RuntimeError(f"catalog: timed out after {timeout_s} s") from None
-    wall = time.perf_counter() - t0
-    if proc.returncode:
-        raise RuntimeError(f"catalog: exit {proc.returncode}\n{stderr.decode()[-3000:]}")
-    shards = sorted(out.glob("*.parquet"))
-    return {"wall_s": wall, "shards": len(shards), "stdout_lines": stdout.decode().count("\n")}
+    cmd = [sys.executable, "-c", _CLI_WITH_USAGE, "data", "catalog", str(pool), "--out", str(out),
+           "--shard-rows", str(shard_rows)]
+    cp, wall = _run_child(cmd, timeout_s)
+    usage = json.loads(next(ln for ln in cp.stderr.splitlines() if ln.startswith("POOL_SCALE_USAGE "))[17:])
+    return {"wall_s": wall, "driver_cpu_s": usage["cpu_s"], "driver_peak_rss_mb": usage["rss_kb"] / 1024.0,
+            "shards": len(list(out.glob("*.parquet"))), "stdout_lines": cp.stdout.count("\n")}
 
 
 def measure(n: int, work: Path, overrides: list[str], stages: list[str], shard_rows: int, timeout_s: float,
@@ -328,14 +332,8 @@ def measure(n: int, work: Path, overrides: list[str], stages: list[str], shard_r
         res["generate"] = {"wall_s": time.perf_counter() - t0}
         logger.info("N=%d: pool generated in %.1f s", n, res["generate"]["wall_s"])
     for stage in stages:
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         if stage == "catalog":
             r = _catalog_stage(pool, n, shard_rows, timeout_s)
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            r["driver_cpu_s"] = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-            # RUSAGE_CHILDREN maxrss is the largest reaped child so far: exact when the catalog
-            # stage runs first in this process (it does: STAGES order), an upper bound otherwise.
-            r["driver_peak_rss_mb"] = after.ru_maxrss / 1024.0
         else:
             cmd = [sys.executable, str(Path(__file__).resolve()), "--stage", stage, "--work", str(work), "--n", str(n)]
             for o in overrides:

@@ -90,7 +90,8 @@ class ActiveLoop:
         self.state_path = self.run_dir / "state.json"
         catalog = read_catalog(self.catalog_path)
         self.pool = catalog.filter(pc.equal(catalog.column("split"), "pool"))
-        self.pool_ids = np.asarray(self.pool.column("sequence_id").to_pylist(), dtype=object)
+        # columnar: no Python string per pool sequence is kept on the driver
+        self.pool_ids = self.pool.column("sequence_id").combine_chunks()
         self.n_pool = len(self.pool_ids)
         self.has_test = bool(pc.any(pc.equal(catalog.column("split"), cfg.evaluation.split)).as_py())
         if self.n_pool == 0:
@@ -112,9 +113,17 @@ class ActiveLoop:
         h = int.from_bytes(hashlib.sha256(f"{self.strategy.name}/{purpose}".encode()).digest()[:4], "little")
         return np.random.default_rng(np.random.SeedSequence([self.seed, r, h]))
 
+    def remaining_mask(self) -> np.ndarray:
+        """``[n_pool] bool``: pool sequences not selected yet (one arrow is_in, no per-id Python)."""
+        chosen = pa.array(self.state.selected_ids(), pa.string())
+        return ~pc.is_in(self.pool_ids, value_set=chosen).to_numpy(zero_copy_only=False)
+
+    def remaining(self) -> pa.Array:
+        """Ids of the pool sequences not selected yet, in pool order (an arrow array)."""
+        return self.pool_ids.filter(pa.array(self.remaining_mask()))
+
     def remaining_ids(self) -> list[str]:
-        chosen = set(self.state.selected_ids())
-        return [s for s in self.pool_ids if s not in chosen]
+        return self.remaining().to_pylist()
 
     def budget_pct(self) -> float:
         return 100.0 * len(self.state.selected) / self.n_pool
@@ -131,12 +140,12 @@ class ActiveLoop:
     def initial_selection(self) -> None:
         cfg, st = self.cfg, self.state
         if self.strategy.selects_all:
-            chosen, reason = list(self.pool_ids), "full pool"
+            chosen, reason = self.pool_ids.to_pylist(), "full pool"
             scores = [None] * len(chosen)
         elif not self.strategy.init_from_itss:
             rng = self._rng("init", 0)
             idx = rng.choice(self.n_pool, size=min(cfg.itss.u, self.n_pool), replace=False)
-            chosen, reason = [str(self.pool_ids[i]) for i in sorted(idx)], "random init"
+            chosen, reason = self.pool_ids.take(pa.array(np.sort(idx))).to_pylist(), "random init"
             scores = [None] * len(chosen)
         else:
             from activelo_dist.pipeline.itss import run_itss
@@ -225,7 +234,7 @@ class ActiveLoop:
         from activelo_dist.pipeline.scoring import score_sequences, write_scores
 
         st = self.state
-        remaining = self.remaining_ids()
+        remaining = self.remaining()
         t0 = time.perf_counter()
         table = score_sequences(self.cfg, st.checkpoint, read_catalog(self.catalog_path), remaining, r,
                                 seed=self.seed)
@@ -243,24 +252,25 @@ class ActiveLoop:
 
     def select(self, r: int) -> None:
         st, cfg = self.state, self.cfg
-        remaining = self.remaining_ids()
+        remaining = self.remaining()
         h = min(cfg.ais.h, len(remaining), self._budget_cap() - len(st.selected))
         t0 = time.perf_counter()
         if self.strategy.needs_scores:
             import pyarrow.parquet as pq
 
             table = pq.read_table(st.round_record(r)["scores_path"])
-            cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
-            ids = cols["sequence_id"].tolist()
+            ids = table.column("sequence_id").combine_chunks()
+            cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names if c != "sequence_id"}
+            cols["sequence_id"] = ids
         else:
             ids = remaining
-            cols = {"sequence_id": np.asarray(ids, dtype=object)}
-        scores_all = self.strategy.compute_score(cols, self._rng("select", r)) if ids else np.zeros(0)
-        ranked = self.strategy.rank_scores(ids, scores_all)
-        by_id = dict(zip(ids, scores_all, strict=True))
-        chosen = ranked[:h]
+            cols = {"sequence_id": ids}
+        # columnar ranking: the pool's ids stay an arrow array; only the h chosen become Python
+        scores_all = self.strategy.compute_score(cols, self._rng("select", r)) if len(ids) else np.zeros(0)
+        top = self.strategy.rank_order(ids, scores_all)[: max(h, 0)]
+        chosen = ids.take(pa.array(top, pa.int64())).to_pylist()
         new = [{"sequence_id": s, "round": r + 1, "reason": f"{self.strategy.name} top-{h} of {len(ids)}",
-                "score": float(by_id[s]) if np.isfinite(by_id[s]) else None} for s in chosen]
+                "score": float(scores_all[i]) if np.isfinite(scores_all[i]) else None} for s, i in zip(chosen, top, strict=True)]
         st.selected.extend(new)
         st.round_record(r)["wall_s"]["select"] = time.perf_counter() - t0
         self._tracker().log_selection(r + 1, new)
@@ -295,7 +305,7 @@ class ActiveLoop:
         while True:
             if not st.done(f"train:{r}"):
                 self.train(r)
-            is_last = (r >= last_round or not self.remaining_ids()
+            is_last = (r >= last_round or not self.remaining_mask().any()
                        or len(st.selected) >= self._budget_cap())
             if self.has_test and (r % cfg.strategy.eval_every == 0 or is_last) and not st.done(f"eval:{r}"):
                 self.evaluate(r)

@@ -1,8 +1,11 @@
 """Ray Data job: ITSS features of every catalog row → ``features.parquet``.
 
 One catalog row per sequence; each worker task runs ``data.features_io.sequence_features`` on
-one row at a time (``map_batches(..., batch_size=1)``), which streams the scans (two in memory
-at most). The catalog is cut into many small blocks so the rows spread over all workers.
+the rows of its batch one after another, which streams the scans (two in memory at most). A
+batch holds about ``PAIRS_PER_BATCH`` scan pairs of work (``rows_per_batch``): one row per batch
+cost ~4 ms of Ray Data bookkeeping per sequence, more than the work of a short sequence
+(benchmarks/pool_scale.py), while a real 1000-scan sequence still gets a batch of its own.
+The catalog is cut into blocks, at least four per worker, so the rows spread over all workers.
 Per-sequence failures are caught in the worker and returned as a row with ``error`` set; the
 driver quarantines them (or fails, with ``strict``).
 
@@ -20,7 +23,9 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from activelo_dist.data.features_io import FeatureParams, sequence_features
@@ -106,9 +111,28 @@ def features_for_rows(batch: pa.Table, params: dict) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=FEATURES_SCHEMA)
 
 
+PAIRS_PER_BATCH = 64  # scan pairs of work per Ray Data batch (≈ 0.1-1 s on one core)
+
+
+def rows_per_batch(catalog: pa.Table, frame_stride: int = 1, max_pairs: int = 0, pairs_per_batch: int = PAIRS_PER_BATCH,
+                   cap: int = 256) -> int:
+    """Sequences per Ray Data batch so that one batch holds about ``pairs_per_batch`` pairs.
+
+    Pairs per sequence are estimated from the catalog's ``n_scans`` (mean over the rows), the
+    stride and the cap on pairs; 1 for pools of long sequences, up to ``cap`` for tiny ones.
+    """
+    if catalog.num_rows == 0 or "n_scans" not in catalog.column_names:
+        return 1
+    mean_scans = float(pc.mean(catalog.column("n_scans")).as_py() or 0.0)
+    pairs = max(1.0, mean_scans / max(1, frame_stride) - 1.0)
+    if max_pairs > 0:
+        pairs = min(pairs, float(max_pairs))
+    return int(min(cap, max(1, round(pairs_per_batch / pairs))))
+
+
 def _with_row_index(catalog: pa.Table) -> pa.Table:
     cols = catalog.select(["sequence_id", "root"])
-    return cols.append_column("row_index", pa.array(range(cols.num_rows), type=pa.int64()))
+    return cols.append_column("row_index", pa.array(np.arange(cols.num_rows, dtype=np.int64)))
 
 
 def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = None, *, use_ray: bool = True,
@@ -116,6 +140,7 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
     """Features of every catalog row, in catalog order. ``use_ray=False`` runs in this process."""
     p = FeatureParams.from_any(params)
     rows = _with_row_index(catalog)
+    batch = rows_per_batch(catalog, p.frame_stride, p.max_scan_pairs)
     n = rows.num_rows
     if n == 0:
         raise DataError("features: the catalog selection is empty; nothing to compute")
@@ -133,8 +158,8 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
         per_block = rows_per_block or max(1, min(1000, math.ceil(n / (4 * par))))
         blocks = [rows.slice(s, per_block) for s in range(0, n, per_block)]
         ds = ray.data.from_arrow(blocks)
-        ds = ds.map_batches(features_for_rows, batch_size=1, batch_format="pyarrow", fn_kwargs={"params": p.as_dict()},
-                            num_cpus=1, concurrency=par)
+        ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",
+                            fn_kwargs={"params": p.as_dict()}, num_cpus=1, concurrency=par)
         parts = ray.get(list(ds.to_arrow_refs()))
         out = pa.concat_tables([t.cast(FEATURES_SCHEMA) for t in parts if t.num_rows]) if parts else FEATURES_SCHEMA.empty_table()
     out = out.sort_by("row_index")

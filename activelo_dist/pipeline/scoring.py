@@ -1,6 +1,6 @@
 """AIS scoring as a Ray Data job: the unselected sequences → per-sequence SRL/PIL.
 
-catalog rows (k blocks) ──map_batches(SequenceScorer, ActorPoolStrategy, 1 sequence a batch)──►
+catalog rows (k blocks) ──map_batches(SequenceScorer, ActorPoolStrategy, ~16 pairs a batch)──►
     each actor expands a sequence into its frame pairs, scores them (streaming its scans through
     the preprocessed-scan cache) and reduces them ──► one row per sequence ──► scores.parquet
 
@@ -8,7 +8,10 @@ The checkpoint is loaded once per actor. Pair scores are seeded per (round, sequ
 reduced in pair order inside one sequence, so the table does not depend on the number of actors
 or the order of batches. The unit of work is a sequence, so nothing is shuffled (an all-to-all
 stage would need CPUs that a full actor pool holds on a small machine) and an actor's memory is
-bounded by one sequence's pair statistics plus two scans.
+bounded by one sequence's pair statistics plus two scans. A batch holds as many sequences as
+make about ``PAIRS_PER_BATCH`` pairs (one for real sequences of tens of pairs, tens for tiny
+ones): one sequence a batch cost several ms of Ray Data bookkeeping per sequence
+(benchmarks/pool_scale.py), more than scoring a short sequence.
 """
 
 from __future__ import annotations
@@ -27,9 +30,12 @@ import ray
 from activelo_dist.config import Config
 from activelo_dist.core.ais import sequence_score
 from activelo_dist.data.catalog import read_catalog
+from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
 
 logger = logging.getLogger(__name__)
+
+PAIRS_PER_BATCH = 16  # frame pairs per Ray Data batch (each pair is 1 + c forward passes)
 
 SCORE_COLUMNS = ["sequence_id", "srl", "pil", "var_r", "var_t", "combined", "n_pairs", "round", "checkpoint_id"]
 
@@ -59,16 +65,23 @@ def score_sequences(
     cfg: Config,
     checkpoint: str,
     catalog: pa.Table,
-    sequence_ids: list[str],
+    sequence_ids: list[str] | pa.Array,
     round_idx: int,
     seed: int = 0,
     num_actors: int | None = None,
 ) -> pa.Table:
     """Score the given sequences with the checkpoint; one row per sequence (see SCORE_COLUMNS)."""
     init_ray(cfg.ray)
-    if not sequence_ids:
+    if len(sequence_ids) == 0:
         return _empty_scores()
-    sub = catalog.filter(pc.is_in(catalog.column("sequence_id"), value_set=pa.array(sequence_ids)))
+    if isinstance(sequence_ids, pa.ChunkedArray):
+        ids = sequence_ids.combine_chunks()
+    elif isinstance(sequence_ids, pa.Array):
+        ids = sequence_ids
+    else:
+        ids = pa.array(list(sequence_ids), pa.string())
+    sub = catalog.filter(pc.is_in(catalog.column("sequence_id"), value_set=ids))
+    batch = rows_per_batch(sub, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, PAIRS_PER_BATCH)
     sub = sub.select(["root", "sequence_id"])
     n_actors = num_actors or cfg.ais.num_actors
     t0 = time.perf_counter()
@@ -84,7 +97,7 @@ def score_sequences(
         _scorer_class(),
         fn_constructor_kwargs=kwargs,
         compute=ray.data.ActorPoolStrategy(size=n_actors),
-        batch_size=1,
+        batch_size=max(1, min(batch, n // max(1, k))),
         num_cpus=cfg.ais.cpus_per_actor,
         # a dying actor is restarted and its batches retried: scores stay complete
         max_restarts=3,
@@ -94,7 +107,7 @@ def score_sequences(
     table = pa.concat_tables(blocks, promote_options="default") if blocks else _empty_scores()
     schema = _empty_scores().schema
     table = table.select(schema.names).cast(schema).sort_by("sequence_id")
-    missing = sorted(set(sequence_ids) - set(table.column("sequence_id").to_pylist()))
+    missing = ids.filter(pc.invert(pc.is_in(ids, value_set=table.column("sequence_id").combine_chunks()))).to_pylist()
     if missing:
         # sequences without a single scan pair cannot be scored; they keep NaN (ranked last)
         logger.warning("round %d: %d sequences have no scan pair to score: %s", round_idx, len(missing), missing[:5])

@@ -10,6 +10,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from activelo_dist.core.ais import sequence_score
 from activelo_dist.errors import ConfigError
@@ -30,12 +32,22 @@ class Strategy(ABC):
         return self.rank_scores(ids, self.compute_score(scores, rng))
 
     def rank_scores(self, ids: list[str], s: np.ndarray) -> list[str]:
+        order = self.rank_order(ids, s)
+        return [ids[i] for i in order]
+
+    def rank_order(self, ids, s: np.ndarray) -> np.ndarray:
+        """Indices into ``ids``, best first (higher score, NaN last, ties by id).
+
+        Columnar (one arrow sort over (key, id)), so ``ids`` may be a pyarrow array of a million
+        ids without turning them into Python strings; the same order as sorting the id strings.
+        """
         s = np.asarray(s, dtype=np.float64)
         if len(s) != len(ids):
             raise ValueError(f"{self.name}: {len(s)} scores for {len(ids)} sequences")
         key = np.where(np.isfinite(s), -s, np.inf)
-        order = np.lexsort((np.asarray(ids, dtype=object).astype(str), key))
-        return [ids[i] for i in order]
+        ids_arr = ids if isinstance(ids, (pa.Array, pa.ChunkedArray)) else pa.array([str(i) for i in ids], pa.string())
+        table = pa.table({"key": key, "id": ids_arr})
+        return pc.sort_indices(table, sort_keys=[("key", "ascending"), ("id", "ascending")]).to_numpy()
 
     def select(self, ids: list[str], scores: dict[str, np.ndarray], h: int, rng: np.random.Generator) -> list[str]:
         return self.rank(ids, scores, rng)[:h]

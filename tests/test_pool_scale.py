@@ -1,0 +1,154 @@
+"""Large pools: a sharded catalog everywhere a catalog goes, and the 10³ version of
+benchmarks/pool_scale.py (the 10⁴/10⁵ figures in docs/cluster.md come from the same script)."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from activelo_dist.config import load_config
+from activelo_dist.data.catalog import (
+    build_catalog,
+    catalog_files,
+    read_catalog,
+    write_catalog,
+    write_catalog_shards,
+)
+from activelo_dist.errors import DataError
+from benchmarks.pool_scale import make_pool
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cli(*args, timeout=180):
+    return subprocess.run([sys.executable, "-m", "activelo_dist", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO)
+
+
+@pytest.fixture(scope="module")
+def small_pool(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pool")
+    make_pool(root, 10, n_scans=3, n_points=600)
+    return root
+
+
+def test_make_pool_is_a_kitti_pool_with_distinct_poses(small_pool):
+    table = build_catalog(small_pool)
+    assert table.num_rows == 10
+    assert table.column("n_scans").to_pylist() == [3] * 10
+    assert table.column("n_frames").to_pylist() == [3] * 10
+    lengths = np.asarray(table.column("length_m").to_pylist())
+    assert np.all(lengths > 0.5) and len(np.unique(lengths.round(6))) == 10  # perturbed: every sequence its own
+
+
+def test_sharded_catalog_reads_like_one_file(small_pool, tmp_path):
+    table = build_catalog(small_pool)
+    one = write_catalog(table, tmp_path / "one.parquet")
+    paths = write_catalog_shards(table, tmp_path / "shards", 3)
+    assert [p.name for p in paths] == [f"part-{k:05d}.parquet" for k in range(4)]
+    assert [pq.read_metadata(p).num_rows for p in paths] == [3, 3, 3, 1]
+    assert read_catalog(tmp_path / "shards").equals(read_catalog(one))
+    # a smaller rewrite leaves no stale shard behind
+    write_catalog_shards(table, tmp_path / "shards", 5)
+    assert len(catalog_files(tmp_path / "shards")) == 2
+    assert read_catalog(tmp_path / "shards").equals(read_catalog(one))
+
+
+def test_sharded_catalog_errors_name_the_folder_or_shard(small_pool, tmp_path):
+    table = build_catalog(small_pool)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match=r"empty: catalog folder holds no \*\.parquet shard"):
+        read_catalog(tmp_path / "empty")
+    dup = tmp_path / "dup"
+    write_catalog(table.slice(0, 4), dup / "a.parquet")
+    write_catalog(table.slice(3, 4), dup / "b.parquet")  # row 3 in both shards
+    with pytest.raises(DataError, match=r"dup: duplicate sequence ids \['p0000003'\]"):
+        read_catalog(dup)
+    (dup / "b.parquet").write_bytes(b"not parquet")
+    with pytest.raises(DataError, match=r"b\.parquet: not a readable parquet catalog"):
+        read_catalog(dup)
+
+
+def test_every_command_accepts_a_sharded_catalog(small_pool, tmp_path):
+    """data catalog/inspect, itss, baseline, evaluate through the CLI on a folder of shards;
+    train (its pair list) and run (its pool lookup) through the functions those commands call."""
+    shards = tmp_path / "catalog"
+    r = cli("data", "catalog", str(small_pool), "--out", str(shards), "--shard-rows", "4")
+    assert r.returncode == 0, r.stderr
+    assert len(list(shards.glob("part-*.parquet"))) == 3 and "10 sequences" in r.stdout
+
+    r = cli("data", "inspect", str(shards))
+    assert r.returncode == 0, r.stderr
+    assert "10 sequences, 30 poses, 30 scans" in r.stdout
+
+    common = ["--set", f"storage.root={tmp_path / 'root'}", "--set", "tracking.enabled=false"]
+    r = cli("itss", "--catalog", str(shards), "--u", "3", "--out", str(tmp_path / "sel.json"), "--local", *common)
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "sel.json").read_text())["selected"]) == 3
+
+    ev = [*common, "--set", "evaluation.parallel=local", "--set", "evaluation.plots=false", "--split", "pool"]
+    r = cli("baseline", "--method", "icp-po2po", "--catalog", str(shards), "--out", str(tmp_path / "b.json"), *ev)
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "b.json").read_text())["sequences"]) == 10
+
+    import torch
+
+    from activelo_dist.model.net import build_model, model_params
+    from activelo_dist.pipeline.train import save_checkpoint
+
+    cfg = load_config(None, ["preprocessing.n_points=64"])
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    save_checkpoint(ckpt, model, torch.optim.Adam(model.parameters()), model_params(cfg.model), {}, 0, [])
+    r = cli("evaluate", "--checkpoint", str(ckpt), "--catalog", str(shards), "--out", str(tmp_path / "e.json"), *ev)
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "e.json").read_text())["sequences"]) == 10
+
+    from activelo_dist.model.pairs import training_pairs
+    from activelo_dist.pipeline.driver import ensure_pool
+
+    single = write_catalog(read_catalog(shards), tmp_path / "one.parquet")
+    assert training_pairs(shards, ["p0000001", "p0000007"]) == training_pairs(single, ["p0000001", "p0000007"])
+    run_cfg = load_config(None, [f"storage.root={tmp_path / 'root'}", f"data.catalog={shards}", "data.synth_preset="])
+    assert ensure_pool(run_cfg) == shards  # found, not regenerated
+
+
+@pytest.mark.ray
+def test_pool_scale_benchmark_1e3(tmp_path):
+    """The benchmark at N = 10³: every stage runs on the real path and the driver's bookkeeping
+    does not grow with the pool (state file, MLflow rows, per-sequence driver time)."""
+    work = tmp_path / "work"
+    cmd = [sys.executable, str(REPO / "benchmarks" / "pool_scale.py"), "--sizes", "1000", "--work", str(work),
+           "--shard-rows", "300", "--keep", "--set", "ais.num_actors=2", "--set", "ais.max_pairs_per_sequence=1",
+           "--set", "ais.n_augmentations=2", "--set", "preprocessing.n_points=128"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert done.returncode == 0, done.stderr[-3000:]
+    res = json.loads(done.stdout.strip().splitlines()[-1])
+    for stage in ("catalog", "features", "selection", "scoring", "round"):
+        assert res[f"{stage}_1e3_seq_per_s"] > 0 and res[f"{stage}_1e3_driver_peak_rss_mb"] > 0, stage
+    n = work / "n1000"
+    assert len(list((n / "pool" / "catalog").glob("part-*.parquet"))) == 4  # the stages read the shards
+    assert pq.read_metadata(n / "itss" / "features.parquet").num_rows == 1000
+    scores = pq.read_table(n / "scores_round00.parquet")
+    assert scores.num_rows == 1000 and np.all(np.asarray(scores.column("n_pairs")) == 1)
+    # the round adds h = 5 to u = 6; the state holds the selection, not the pool
+    state = json.loads((n / "root" / "runs" / "scale" / "activelo-s0" / "state.json").read_text())
+    assert len(state["selected"]) == 11
+    assert res["round_1e3_state_kb"] < 16
+    # MLflow rows of the loop run: a handful, not one per sequence
+    db = sqlite3.connect(n / "root" / "mlflow.db")
+    run_id = state["mlflow_run_id"]
+    n_metrics = db.execute("SELECT COUNT(*) FROM metrics WHERE run_uuid = ?", (run_id,)).fetchone()[0]
+    assert 0 < n_metrics < 50
+    # per-sequence driver time of the Ray stages (their constants included) within the 5 ms target
+    assert res["features_1e3_driver_ms_per_seq"] < 5
+    assert res["scoring_1e3_driver_ms_per_seq"] < 5

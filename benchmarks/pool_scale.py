@@ -13,6 +13,7 @@ stage's "driver"), so its peak RSS and CPU time are its own:
 
 - catalog:   ``activelo data catalog ROOT --out ROOT/catalog --shard-rows S`` (a sharded catalog;
              every later stage reads the folder)
+- validate:  the run's pool check (``pipeline.validate_job.quarantine_pool``, Ray Data)
 - features:  ``pipeline.features.compute_features`` on local Ray (Ray Data, 2 CPUs)
 - selection: ``pipeline.itss.run_itss`` on the cached features (exact reduction, MLflow logging)
 - scoring:   ``pipeline.scoring.score_sequences`` over the whole pool (Ray Data actor pool),
@@ -42,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ("catalog", "features", "selection", "scoring", "round")
+STAGES = ("catalog", "validate", "features", "selection", "scoring", "round")
 N_BASE = 4  # distinct base sequences the pool replicates
 logger = logging.getLogger("pool_scale")
 
@@ -138,6 +139,20 @@ def _config(work: Path, overrides: list[str]):
 
     return load_config([], [f"storage.root={work / 'root'}", f"data.catalog={work / 'pool' / 'catalog'}",
                             "ray.num_cpus=2", "itss.u=6", "ais.h=5", *overrides])
+
+
+def _stage_validate(cfg, work: Path, n: int) -> dict:
+    """The run's pool check (driver.prepare_catalog): quarantine on Ray Data workers."""
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.pipeline.ray_utils import init_ray
+    from activelo_dist.pipeline.validate_job import quarantine_pool
+
+    init_ray(cfg.ray)
+    catalog = read_catalog(cfg.catalog_path())
+    cpu0, t0 = _cpu_s(), time.perf_counter()
+    good, report = quarantine_pool(catalog, strict=False, point_columns=cfg.data.point_columns, use_ray=True)
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    return {"wall_s": wall, "driver_cpu_s": cpu, "good": good.num_rows, "quarantined": len(report)}
 
 
 def _stage_features(cfg, work: Path, n: int) -> dict:
@@ -259,7 +274,7 @@ def _stage_round(cfg, work: Path, n: int) -> dict:
 
 def run_stage(stage: str, work: Path, n: int, overrides: list[str]) -> dict:
     cfg = _config(work, overrides)
-    fn = {"features": _stage_features, "selection": _stage_selection, "scoring": _stage_scoring,
+    fn = {"validate": _stage_validate, "features": _stage_features, "selection": _stage_selection, "scoring": _stage_scoring,
           "round": _stage_round}[stage]
     out = fn(cfg, work, n)
     out["driver_peak_rss_mb"] = _peak_rss_mb()

@@ -152,3 +152,23 @@ def test_pool_scale_benchmark_1e3(tmp_path):
     # per-sequence driver time of the Ray stages (their constants included) within the 5 ms target
     assert res["features_1e3_driver_ms_per_seq"] < 5
     assert res["scoring_1e3_driver_ms_per_seq"] < 5
+
+
+@pytest.mark.ray
+def test_distributed_quarantine_matches_in_process(tmp_path, ray_local):
+    from activelo_dist.data.validate import quarantine
+    from activelo_dist.pipeline.validate_job import quarantine_pool
+
+    make_pool(tmp_path, 12, n_scans=3, n_points=300)
+    catalog = build_catalog(tmp_path)  # then two sequences go bad on disk
+    scan = tmp_path / "sequences" / "p0000004" / "velodyne" / "000001.bin"
+    scan.unlink()
+    scan.write_bytes(b"\0" * 10)  # truncated (not a multiple of 16 bytes)
+    (tmp_path / "sequences" / "p0000009" / "calib.txt").unlink()
+    good_local, report_local = quarantine(catalog, strict=False)
+    good_ray, report_ray = quarantine_pool(catalog, strict=False, use_ray=True)
+    assert [r["sequence_id"] for r in report_ray] == ["p0000004", "p0000009"]
+    assert report_ray == report_local
+    assert good_ray.equals(good_local) and good_ray.num_rows == 10
+    with pytest.raises(DataError, match=r"sequence p0000004 .*not usable: .*000001\.bin: size 10 bytes"):
+        quarantine_pool(catalog, strict=True, use_ray=True)

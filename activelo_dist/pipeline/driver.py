@@ -368,10 +368,12 @@ def ensure_pool(cfg: Config) -> Path:
 def prepare_catalog(cfg: Config, catalog_path: Path) -> Path:
     """Quarantine bad sequences (or fail at once with data.strict); returns the catalog to use."""
     from activelo_dist.data.catalog import write_catalog
-    from activelo_dist.data.validate import quarantine, write_quarantine_report
+    from activelo_dist.data.validate import write_quarantine_report
+    from activelo_dist.pipeline.validate_job import quarantine_pool
 
     table = read_catalog(catalog_path)
-    good, report = quarantine(table, strict=cfg.data.strict, point_columns=cfg.data.point_columns)
+    # large pools are checked on Ray Data workers, not one sequence after another on the driver
+    good, report = quarantine_pool(table, strict=cfg.data.strict, point_columns=cfg.data.point_columns)
     out_dir = cfg.root_path() / "quarantine"
     write_quarantine_report(report, out_dir / "report.json")
     if not report:

@@ -21,9 +21,10 @@ stage's "driver"), so its peak RSS and CPU time are its own:
 - round:     one driver round's bookkeeping (``ActiveLoop.select`` on the scores: rank, state
              write, MLflow logging of the round)
 
-Fixed cost per sequence: driver = driver CPU seconds / N; worker = (wall × CPUs of the stage −
-the per-scan work) / N, where the per-scan work is measured inside the job (features: each
-row's trajectory + s_o seconds) or in-process on a sample of sequences (scoring). The last
+Fixed cost per sequence: driver = driver CPU seconds / N; worker = (CPU seconds of the Ray
+processes during the stage − the per-scan work) / N, where the per-scan work is measured inside
+the job (features: each row's trajectory + s_o seconds) or in-process on a sample of sequences
+(scoring); ``…_wall_bound`` uses wall × CPUs instead (an upper bound on a shared machine). The last
 stdout line is one JSON object (name → value, units in the names).
 """
 
@@ -134,6 +135,51 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+class ClusterCpu:
+    """CPU seconds of this process's descendants (raylet, GCS, Ray workers) during a stage.
+
+    The machine is shared, so wall time × CPUs overstates a stage's worker time whenever other
+    jobs run; CPU time does not. Descendants are sampled every 0.25 s (a worker that exits
+    keeps its last sample); processes alive at ``start`` count from their CPU at that moment.
+    """
+
+    def __init__(self, period_s: float = 0.25):
+        import threading
+
+        import psutil
+
+        self._psutil, self._period = psutil, period_s
+        self._first: dict[int, float] = {}
+        self._last: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _sample(self, first: bool = False) -> None:
+        for proc in self._psutil.Process().children(recursive=True):
+            try:
+                t = proc.cpu_times()
+            except (self._psutil.NoSuchProcess, self._psutil.AccessDenied):
+                continue
+            cpu = t.user + t.system
+            self._first.setdefault(proc.pid, cpu if first else 0.0)
+            self._last[proc.pid] = cpu
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            self._sample()
+
+    def start(self) -> ClusterCpu:
+        self._sample(first=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> float:
+        self._stop.set()
+        self._thread.join()
+        self._sample()
+        return float(sum(self._last[p] - self._first.get(p, 0.0) for p in self._last))
+
+
 def _config(work: Path, overrides: list[str]):
     from activelo_dist.config import load_config
 
@@ -149,10 +195,12 @@ def _stage_validate(cfg, work: Path, n: int) -> dict:
 
     init_ray(cfg.ray)
     catalog = read_catalog(cfg.catalog_path())
+    cluster = ClusterCpu().start()
     cpu0, t0 = _cpu_s(), time.perf_counter()
     good, report = quarantine_pool(catalog, strict=False, point_columns=cfg.data.point_columns, use_ray=True)
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
-    return {"wall_s": wall, "driver_cpu_s": cpu, "good": good.num_rows, "quarantined": len(report)}
+    return {"wall_s": wall, "driver_cpu_s": cpu, "cluster_cpu_s": cluster.stop(), "worker_cpus": cfg.ray.num_cpus,
+            "scan_work_s": 0.0, "good": good.num_rows, "quarantined": len(report)}
 
 
 def _stage_features(cfg, work: Path, n: int) -> dict:
@@ -166,14 +214,16 @@ def _stage_features(cfg, work: Path, n: int) -> dict:
     catalog = read_catalog(cfg.catalog_path())
     pool = pool_rows(catalog, cfg.itss.domain, str(cfg.catalog_path()))
     params = feature_params_from_config(cfg.itss, cfg.data)
+    cluster = ClusterCpu().start()
     cpu0, t0 = _cpu_s(), time.perf_counter()
     table = compute_features(pool, params, use_ray=True, ray_cfg=cfg.ray)
     write_features(table, work / "itss" / "features.parquet", cache_key(pool, params))
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    cluster_cpu = cluster.stop()
     work_s = float(np.nansum(table.column("outlier_seconds").to_numpy()) + np.nansum(table.column("trajectory_seconds").to_numpy()))
     errors = int(sum(1 for e in table.column("error").to_pylist() if e))
-    return {"wall_s": wall, "driver_cpu_s": cpu, "worker_cpus": cfg.ray.num_cpus, "scan_work_s": work_s,
-            "rows": table.num_rows, "errors": errors}
+    return {"wall_s": wall, "driver_cpu_s": cpu, "cluster_cpu_s": cluster_cpu, "worker_cpus": cfg.ray.num_cpus,
+            "scan_work_s": work_s, "rows": table.num_rows, "errors": errors}
 
 
 def _stage_selection(cfg, work: Path, n: int) -> dict:
@@ -233,12 +283,15 @@ def _stage_scoring(cfg, work: Path, n: int) -> dict:
     per_seq = _scan_work_per_sequence(cfg, ckpt, catalog)
     init_ray(cfg.ray)
     ids = catalog.filter(pc.equal(catalog.column("split"), "pool")).column("sequence_id").to_pylist()
+    cluster = ClusterCpu().start()
     cpu0, t0 = _cpu_s(), time.perf_counter()
     table = score_sequences(cfg, str(ckpt), catalog, ids, 0, seed=0, num_actors=cfg.ais.num_actors)
     write_scores(table, work / "scores_round00.parquet")
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    cluster_cpu = cluster.stop()
     n_pairs = int(pc.sum(table.column("n_pairs")).as_py())
-    return {"wall_s": wall, "driver_cpu_s": cpu, "worker_cpus": cfg.ais.num_actors * cfg.ais.cpus_per_actor,
+    return {"wall_s": wall, "driver_cpu_s": cpu, "cluster_cpu_s": cluster_cpu,
+            "worker_cpus": cfg.ais.num_actors * cfg.ais.cpus_per_actor,
             "scan_work_s": per_seq * len(ids), "scan_work_per_seq_ms": 1e3 * per_seq, "rows": table.num_rows,
             "pairs": n_pairs}
 
@@ -270,6 +323,45 @@ def _stage_round(cfg, work: Path, n: int) -> dict:
     return {"wall_s": wall, "driver_cpu_s": cpu, "select_s": time.perf_counter() - t_sel,
             "selected": len(loop.state.selected), "remaining": n_remaining,
             "state_kb": loop.state_path.stat().st_size / 1024.0}
+
+
+def real_scan_work(kitti_root: Path, sequences: list[str], overrides: list[str]) -> dict:
+    """Per-pair work on real KITTI scans, in this process: s_o of one pair (features), one scored
+    pair (preprocessing + 1 + c forward passes, default config) and one sequence's validation."""
+    import tempfile
+
+    from activelo_dist.config import load_config
+    from activelo_dist.data.catalog import build_catalog
+    from activelo_dist.data.features_io import feature_params_from_config, sequence_features
+    from activelo_dist.data.validate import check_sequence
+    from activelo_dist.model.scoring import SequenceScorer
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+
+    cfg = load_config([], [f"storage.root={tempfile.mkdtemp(prefix='pool_scale_real_')}", *overrides])
+    params = feature_params_from_config(cfg.itss, cfg.data)
+    catalog = build_catalog(kitti_root, sequence_ids=sequences)
+    f_s, f_pairs, pts = 0.0, 0, 0
+    for sid in sequences:
+        r = sequence_features(kitti_root, sid, params)
+        f_s += r["outlier_seconds"]
+        f_pairs += r["n_scan_pairs"]
+        pts += r["n_points"]
+    ckpt = _checkpoint(cfg, Path(cfg.storage.root))
+    kw = scorer_kwargs(cfg, str(ckpt), 0, 0)
+    kw["cache_root"] = None
+    scorer = SequenceScorer(**kw, stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
+    d = catalog.select(["root", "sequence_id"]).to_pydict()
+    scorer({k: np.asarray(v[:1]) for k, v in d.items()})  # warm-up
+    t0 = time.perf_counter()
+    out = scorer({k: np.asarray(v) for k, v in d.items()})
+    s_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for sid in sequences:
+        check_sequence(kitti_root, sid, cfg.data.point_columns, "sample", 8)
+    v_s = (time.perf_counter() - t0) / len(sequences)
+    return {"real_points_per_scan": pts / max(1, f_pairs), "real_features_s_per_pair": f_s / max(1, f_pairs),
+            "real_scoring_s_per_pair": s_s / max(1, int(np.sum(out["n_pairs"]))),
+            "real_validate_s_per_seq": v_s}
 
 
 def run_stage(stage: str, work: Path, n: int, overrides: list[str]) -> dict:
@@ -382,8 +474,12 @@ def summarise(results: dict[int, dict]) -> dict:
             out[f"{stage}_{t}_driver_peak_rss_mb"] = round(r["driver_peak_rss_mb"], 1)
             out[f"{stage}_{t}_driver_ms_per_seq"] = round(1e3 * r["driver_cpu_s"] / n, 4)
             if "worker_cpus" in r:
-                overhead = (r["wall_s"] * r["worker_cpus"] - r["scan_work_s"]) / n
+                # CPU time of the Ray processes (workers, raylet, GCS) beyond the scan work: robust to
+                # other jobs on the machine; the wall-based figure (wall × CPUs) is an upper bound
+                overhead = (r["cluster_cpu_s"] - r["scan_work_s"]) / n
                 out[f"{stage}_{t}_worker_overhead_ms_per_seq"] = round(1e3 * overhead, 3)
+                out[f"{stage}_{t}_worker_overhead_wall_bound_ms_per_seq"] = round(
+                    1e3 * (r["wall_s"] * r["worker_cpus"] - r["scan_work_s"]) / n, 3)
                 out[f"{stage}_{t}_scan_work_ms_per_seq"] = round(1e3 * r["scan_work_s"] / n, 3)
             if stage == "round":
                 out[f"round_{t}_state_kb"] = round(r["state_kb"], 2)
@@ -402,6 +498,34 @@ def summarise(results: dict[int, dict]) -> dict:
     return out
 
 
+def project(summary: dict, results: dict[int, dict], real: dict, pairs: int, n_target: float = 1e6,
+            nodes: tuple[int, ...] = (10, 100), cpus_per_node: int = 16) -> dict:
+    """Hours for ``n_target`` real-size sequences (``pairs`` pairs each) per stage on k × 16 CPUs.
+
+    workers: n × (per-sequence real work + the measured per-sequence worker overhead) spread
+    over every CPU; driver: n × the measured driver ms per sequence, serial (it does not shrink
+    with nodes). The stage takes about the larger of the two (the driver streams while workers run).
+    """
+    n_big = max(results)
+    t = _tag(n_big)
+    per_seq_work = {"validate": real.get("real_validate_s_per_seq", 0.0),
+                    "features": pairs * real.get("real_features_s_per_pair", 0.0),
+                    "scoring": pairs * real.get("real_scoring_s_per_pair", 0.0)}
+    out: dict[str, float] = {}
+    for stage in STAGES:
+        if f"{stage}_{t}_s" not in summary:
+            continue
+        drv_ms = summary.get(f"{stage}_marginal_driver_ms_per_seq", summary[f"{stage}_{t}_driver_ms_per_seq"])
+        driver_h = n_target * max(drv_ms, 0.0) / 1e3 / 3600
+        ovh_ms = max(summary.get(f"{stage}_{t}_worker_overhead_ms_per_seq", 0.0), 0.0)
+        worker_cpu_h = n_target * (per_seq_work.get(stage, 0.0) + ovh_ms / 1e3) / 3600
+        out[f"proj_1e6_{stage}_driver_h"] = round(driver_h, 3)
+        out[f"proj_1e6_{stage}_worker_cpu_h"] = round(worker_cpu_h, 2)
+        for k in nodes:
+            out[f"proj_1e6_{stage}_{k}x{cpus_per_node}cpu_h"] = round(max(driver_h, worker_cpu_h / (k * cpus_per_node)), 3)
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", default="1000,10000", help="comma-separated pool sizes N")
@@ -412,6 +536,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--shard-rows", type=int, default=10_000, help="rows per catalog shard")
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per stage")
     ap.add_argument("--keep", action="store_true", help="keep the pools (default: delete when done)")
+    ap.add_argument("--kitti", type=Path, help="real KITTI root: measure the per-pair scan work for the projection")
+    ap.add_argument("--kitti-sequences", default="03,04,07", help="real sequences for that measurement")
+    ap.add_argument("--real-pairs", type=int, default=35, help="pairs per real-size sequence in the 10^6 projection")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="config override (repeatable)")
     ap.add_argument("--stage", help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
@@ -434,7 +561,12 @@ def main(argv: list[str] | None = None) -> None:
         finally:
             if not args.keep and work.exists():
                 shutil.rmtree(work, ignore_errors=True)
-    print(json.dumps(summarise(results)))
+    summary = summarise(results)
+    if args.kitti:
+        real = real_scan_work(args.kitti, args.kitti_sequences.split(","), [])
+        summary.update({k: round(v, 5) for k, v in real.items()})
+        summary.update(project(summary, results, real, args.real_pairs))
+    print(json.dumps(summary))
 
 
 if __name__ == "__main__":

@@ -23,8 +23,8 @@ stage's "driver"), so its peak RSS and CPU time are its own:
 
 Fixed cost per sequence: driver = driver CPU seconds / N; worker = (CPU seconds of the Ray
 processes during the stage − the per-scan work) / N, where the per-scan work is measured inside
-the job (features: each row's trajectory + s_o seconds) or in-process on a sample of sequences
-(scoring); ``…_wall_bound`` uses wall × CPUs instead (an upper bound on a shared machine). The last
+this process on a sample of sequences (CPU seconds of ``sequence_features`` / of the scorer, no
+Ray); ``…_wall_bound`` uses wall × CPUs instead (an upper bound on a shared machine). The last
 stdout line is one JSON object (name → value, units in the names).
 """
 
@@ -220,10 +220,23 @@ def _stage_features(cfg, work: Path, n: int) -> dict:
     write_features(table, work / "itss" / "features.parquet", cache_key(pool, params))
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     cluster_cpu = cluster.stop()
-    work_s = float(np.nansum(table.column("outlier_seconds").to_numpy()) + np.nansum(table.column("trajectory_seconds").to_numpy()))
+    per_seq = _features_work_per_sequence(pool, params)
     errors = int(sum(1 for e in table.column("error").to_pylist() if e))
     return {"wall_s": wall, "driver_cpu_s": cpu, "cluster_cpu_s": cluster_cpu, "worker_cpus": cfg.ray.num_cpus,
-            "scan_work_s": work_s, "rows": table.num_rows, "errors": errors}
+            "scan_work_s": per_seq * table.num_rows, "scan_work_per_seq_ms": 1e3 * per_seq, "rows": table.num_rows,
+            "errors": errors}
+
+
+def _features_work_per_sequence(pool, params, k: int = 40) -> float:
+    """CPU seconds of ``sequence_features`` per sequence, in this process (no Ray)."""
+    from activelo_dist.data.features_io import sequence_features
+
+    d = pool.slice(0, k + 2).select(["root", "sequence_id"]).to_pydict()
+    sequence_features(d["root"][0], d["sequence_id"][0], params)  # warm-up
+    t0 = time.process_time()
+    for root, sid in zip(d["root"][2:], d["sequence_id"][2:], strict=True):
+        sequence_features(root, sid, params)
+    return (time.process_time() - t0) / max(1, len(d["root"]) - 2)
 
 
 def _stage_selection(cfg, work: Path, n: int) -> dict:
@@ -254,7 +267,8 @@ def _checkpoint(cfg, work: Path) -> Path:
 
 
 def _scan_work_per_sequence(cfg, ckpt: Path, catalog, k: int = 12) -> float:
-    """Seconds of pure scoring work per sequence, in this process (no Ray, no disk cache)."""
+    """CPU seconds of pure scoring work per sequence, in this process (no Ray, no disk cache; torch
+    runs one thread, so process time is the work even when other jobs share the cores)."""
     from activelo_dist.model.scoring import SequenceScorer
     from activelo_dist.pipeline.scoring import scorer_kwargs
 
@@ -265,10 +279,10 @@ def _scan_work_per_sequence(cfg, ckpt: Path, catalog, k: int = 12) -> float:
     rows = [{c: np.asarray(v[i:i + 1]) for c, v in sub.items()} for i in range(len(sub["root"]))]
     for r in rows[:2]:  # warm-up (torch, open3d)
         scorer(r)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for r in rows[2:]:
         scorer(r)
-    return (time.perf_counter() - t0) / max(1, len(rows) - 2)
+    return (time.process_time() - t0) / max(1, len(rows) - 2)
 
 
 def _stage_scoring(cfg, work: Path, n: int) -> dict:
@@ -342,8 +356,9 @@ def real_scan_work(kitti_root: Path, sequences: list[str], overrides: list[str])
     catalog = build_catalog(kitti_root, sequence_ids=sequences)
     f_s, f_pairs, pts = 0.0, 0, 0
     for sid in sequences:
+        t0 = time.process_time()
         r = sequence_features(kitti_root, sid, params)
-        f_s += r["outlier_seconds"]
+        f_s += time.process_time() - t0
         f_pairs += r["n_scan_pairs"]
         pts += r["n_points"]
     ckpt = _checkpoint(cfg, Path(cfg.storage.root))
@@ -352,13 +367,13 @@ def real_scan_work(kitti_root: Path, sequences: list[str], overrides: list[str])
     scorer = SequenceScorer(**kw, stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
     d = catalog.select(["root", "sequence_id"]).to_pydict()
     scorer({k: np.asarray(v[:1]) for k, v in d.items()})  # warm-up
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     out = scorer({k: np.asarray(v) for k, v in d.items()})
-    s_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    s_s = time.process_time() - t0
+    t0 = time.process_time()
     for sid in sequences:
         check_sequence(kitti_root, sid, cfg.data.point_columns, "sample", 8)
-    v_s = (time.perf_counter() - t0) / len(sequences)
+    v_s = (time.process_time() - t0) / len(sequences)
     return {"real_points_per_scan": pts / max(1, f_pairs), "real_features_s_per_pair": f_s / max(1, f_pairs),
             "real_scoring_s_per_pair": s_s / max(1, int(np.sum(out["n_pairs"]))),
             "real_validate_s_per_seq": v_s}

@@ -473,6 +473,18 @@ def _tag(n: int) -> str:
     return f"1e{e}" if 10 ** e == n else str(n)
 
 
+def parse_log(text: str) -> dict[int, dict]:
+    """The per-stage records of a run's stderr (``N=<n> <stage>: {json}`` lines)."""
+    import re
+
+    results: dict[int, dict] = {}
+    for m in re.finditer(r"N=(\d+) (\w+): (\{.*\})", text):
+        results.setdefault(int(m.group(1)), {})[m.group(2)] = json.loads(m.group(3))
+    for m in re.finditer(r"N=(\d+): pool generated in ([\d.]+) s", text):
+        results.setdefault(int(m.group(1)), {})["generate"] = {"wall_s": float(m.group(2))}
+    return results
+
+
 def summarise(results: dict[int, dict]) -> dict:
     """Flat name → value (units in the names) for every size and stage."""
     out: dict[str, float] = {}
@@ -491,8 +503,9 @@ def summarise(results: dict[int, dict]) -> dict:
             if "worker_cpus" in r:
                 # CPU time of the Ray processes (workers, raylet, GCS) beyond the scan work: robust to
                 # other jobs on the machine; the wall-based figure (wall × CPUs) is an upper bound
-                overhead = (r["cluster_cpu_s"] - r["scan_work_s"]) / n
-                out[f"{stage}_{t}_worker_overhead_ms_per_seq"] = round(1e3 * overhead, 3)
+                if "cluster_cpu_s" in r:  # (older logs: wall bound only)
+                    overhead = (r["cluster_cpu_s"] - r["scan_work_s"]) / n
+                    out[f"{stage}_{t}_worker_overhead_ms_per_seq"] = round(1e3 * overhead, 3)
                 out[f"{stage}_{t}_worker_overhead_wall_bound_ms_per_seq"] = round(
                     1e3 * (r["wall_s"] * r["worker_cpus"] - r["scan_work_s"]) / n, 3)
                 out[f"{stage}_{t}_scan_work_ms_per_seq"] = round(1e3 * r["scan_work_s"] / n, 3)
@@ -555,6 +568,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--kitti-sequences", default="03,04,07", help="real sequences for that measurement")
     ap.add_argument("--real-pairs", type=int, default=35, help="pairs per real-size sequence in the 10^6 projection")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="config override (repeatable)")
+    ap.add_argument("--from-log", type=Path, help="summarise the per-stage lines of an earlier run's stderr "
+                    "(e.g. a run stopped before its last size) instead of running")
     ap.add_argument("--stage", help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -562,6 +577,9 @@ def main(argv: list[str] | None = None) -> None:
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     if args.stage:  # child: one stage, one JSON line
         print(json.dumps(run_stage(args.stage, args.work, args.n, args.overrides)))
+        return
+    if args.from_log:
+        print(json.dumps(summarise(parse_log(args.from_log.read_text()))))
         return
     stages = [s for s in args.stages.split(",") if s]
     unknown = sorted(set(stages) - set(STAGES))

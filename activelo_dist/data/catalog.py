@@ -99,6 +99,7 @@ def write_catalog(table: pa.Table, path: str | Path) -> Path:
 
 
 SHARD_PATTERN = "part-{:05d}.parquet"
+CHUNK_ROWS = 10_000  # build_catalog: rows per columnar chunk
 
 
 def write_catalog_shards(table: pa.Table, folder: str | Path, rows_per_shard: int) -> list[Path]:
@@ -192,7 +193,10 @@ def build_catalog(
     if not seq_root.is_dir():
         raise DataError(f"{root}: not a KITTI odometry root (no 'sequences/' folder)")
     ids = sequence_ids or sorted(p.name for p in seq_root.iterdir() if p.is_dir())
-    rows = []
+    # rows become a columnar table every CHUNK_ROWS sequences, so a 10⁵-10⁶ sequence root never
+    # holds one Python dict per sequence (driver peak RSS stays flat in the pool size)
+    parts: list[pa.Table] = []
+    rows: list[dict] = []
     for sid in ids:
         if not (root / "poses" / f"{sid}.txt").is_file():
             logger.warning("%s: no poses/%s.txt; sequence %s left out of the catalog", root, sid, sid)
@@ -202,9 +206,14 @@ def build_catalog(
                 root, sid, point_columns, split=split, domain=domain, weather=weather, group=group, snow_rate=0.0
             )
         )
-    if not rows:
+        if len(rows) >= CHUNK_ROWS:
+            parts.append(make_catalog(rows))
+            rows = []
+    if rows:
+        parts.append(make_catalog(rows))
+    if not parts:
         raise DataError(f"{root}: no sequence with both sequences/<id>/ and poses/<id>.txt")
-    return make_catalog(rows)
+    return validate_catalog(pa.concat_tables(parts), str(root)) if len(parts) > 1 else parts[0]
 
 
 SUMMARY_MAX_SEQUENCES = 50  # per-sequence lines of the summary; larger catalogs list the first ones

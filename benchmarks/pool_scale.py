@@ -512,13 +512,12 @@ def summarise(results: dict[int, dict]) -> dict:
             if stage == "round":
                 out[f"round_{t}_state_kb"] = round(r["state_kb"], 2)
     sizes = sorted(results)
-    if len(sizes) >= 2:
-        lo, hi = sizes[0], sizes[-1]
-        tl, th = _tag(lo), _tag(hi)
-        for stage in STAGES:
-            a, b = results[lo].get(stage), results[hi].get(stage)
-            if a is None or b is None:
-                continue
+    for stage in STAGES:
+        have = [n for n in sizes if stage in results[n]]
+        if len(have) >= 2:
+            lo, hi = have[0], have[-1]
+            tl, th = _tag(lo), _tag(hi)
+            a, b = results[lo][stage], results[hi][stage]
             out[f"{stage}_rss_ratio_{th}_vs_{tl}"] = round(b["driver_peak_rss_mb"] / a["driver_peak_rss_mb"], 3)
             # marginal cost: what one more sequence adds (startup constants cancel)
             out[f"{stage}_marginal_wall_ms_per_seq"] = round(1e3 * (b["wall_s"] - a["wall_s"]) / (hi - lo), 4)
@@ -534,15 +533,15 @@ def project(summary: dict, results: dict[int, dict], real: dict, pairs: int, n_t
     over every CPU; driver: n × the measured driver ms per sequence, serial (it does not shrink
     with nodes). The stage takes about the larger of the two (the driver streams while workers run).
     """
-    n_big = max(results)
-    t = _tag(n_big)
     per_seq_work = {"validate": real.get("real_validate_s_per_seq", 0.0),
                     "features": pairs * real.get("real_features_s_per_pair", 0.0),
                     "scoring": pairs * real.get("real_scoring_s_per_pair", 0.0)}
     out: dict[str, float] = {}
     for stage in STAGES:
-        if f"{stage}_{t}_s" not in summary:
+        measured = [n for n in sorted(results) if stage in results[n]]
+        if not measured:
             continue
+        t = _tag(measured[-1])  # the largest pool this stage was measured at
         drv_ms = summary.get(f"{stage}_marginal_driver_ms_per_seq", summary[f"{stage}_{t}_driver_ms_per_seq"])
         driver_h = n_target * max(drv_ms, 0.0) / 1e3 / 3600
         ovh_ms = max(summary.get(f"{stage}_{t}_worker_overhead_ms_per_seq", 0.0), 0.0)
@@ -579,8 +578,18 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(run_stage(args.stage, args.work, args.n, args.overrides)))
         return
     if args.from_log:
-        print(json.dumps(summarise(parse_log(args.from_log.read_text()))))
-        return
+        results = parse_log(args.from_log.read_text())
+    else:
+        results = _run_sizes(args, ap)
+    summary = summarise(results)
+    if args.kitti:
+        real = real_scan_work(args.kitti, args.kitti_sequences.split(","), [])
+        summary.update({k: round(v, 5) for k, v in real.items()})
+        summary.update(project(summary, results, real, args.real_pairs))
+    print(json.dumps(summary))
+
+
+def _run_sizes(args, ap) -> dict[int, dict]:
     stages = [s for s in args.stages.split(",") if s]
     unknown = sorted(set(stages) - set(STAGES))
     if unknown:
@@ -594,12 +603,7 @@ def main(argv: list[str] | None = None) -> None:
         finally:
             if not args.keep and work.exists():
                 shutil.rmtree(work, ignore_errors=True)
-    summary = summarise(results)
-    if args.kitti:
-        real = real_scan_work(args.kitti, args.kitti_sequences.split(","), [])
-        summary.update({k: round(v, 5) for k, v in real.items()})
-        summary.update(project(summary, results, real, args.real_pairs))
-    print(json.dumps(summary))
+    return results
 
 
 if __name__ == "__main__":

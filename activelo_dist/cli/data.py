@@ -21,7 +21,12 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                                        "rows each (0 = one file). Every command reads either form."),
     ) -> None:
         """Build a catalog for an existing KITTI-layout root."""
-        from activelo_dist.data.catalog import build_catalog, summarize_catalog, write_catalog, write_catalog_shards
+        from activelo_dist.data.catalog import (
+            build_catalog,
+            summarize_catalog,
+            write_catalog,
+            write_catalog_shards,
+        )
 
         table = build_catalog(kitti_root, split=split, domain=domain, weather=weather, group=group,
                               point_columns=point_columns)

@@ -33,7 +33,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
     @data_app.command("catalog")
     def catalog(
         kitti_root: Path = typer.Argument(..., help="KITTI-layout root holding sequences/ and poses/."),
-        out: Path = typer.Option(..., "--out", "-o", help="catalog.parquet to write."),
+        out: Path = typer.Option(..., "--out", "-o", help="catalog.parquet to write (a folder with --shard-rows)."),
         split: str = typer.Option("pool", help="Split of every sequence: pool or test."),
         domain: str = typer.Option("general", help="Domain label (general, snowy, …)."),
         weather: str = typer.Option("clear", help="Weather label."),
@@ -42,15 +42,26 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         validate: bool = typer.Option(False, "--validate", help="Also run every check of `data validate`; "
                                       "exit 1 when a sequence is bad (the catalog is written either way)."),
         force: bool = typer.Option(False, "--force", help="Replace an existing --out this command did not write."),
+        shard_rows: int = typer.Option(0, "--shard-rows", help="Write a folder of parquet shards of this many "
+                                       "rows each (0 = one file). Every command reads either form."),
     ) -> None:
         """Build a catalog for an existing KITTI-layout root."""
-        from activelo_dist.data.catalog import build_catalog, summarize_catalog, write_catalog
+        from activelo_dist.data.catalog import (
+            build_catalog,
+            summarize_catalog,
+            write_catalog,
+            write_catalog_shards,
+        )
         from activelo_dist.data.outputs import check_output
 
-        check_output(out, "activelo data catalog", force=force)
+        if shard_rows <= 0:  # a sharded catalog is a folder of part-*.parquet (replaced shard by shard)
+            check_output(out, "activelo data catalog", force=force)
         table = build_catalog(kitti_root, split=split, domain=domain, weather=weather, group=group,
                               point_columns=point_columns)
-        write_catalog(table, out, "activelo data catalog")
+        if shard_rows > 0:
+            write_catalog_shards(table, out, shard_rows)
+        else:
+            write_catalog(table, out, "activelo data catalog")
         typer.echo(summarize_catalog(table))
         typer.echo(f"wrote {out}")
         if validate:
@@ -79,7 +90,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         _validate(read_catalog(catalog), str(catalog), point_columns, scans, strict, out)
 
     @data_app.command("inspect")
-    def inspect(catalog: Path = typer.Argument(..., help="catalog.parquet")) -> None:
+    def inspect(catalog: Path = typer.Argument(..., help="catalog.parquet or a folder of parquet shards")) -> None:
         """Summarise a catalog: sequences per split/group/weather, frames, length."""
         from activelo_dist.data.catalog import read_catalog, summarize_catalog
 

@@ -22,7 +22,6 @@ import argparse
 import json
 import sys
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -49,7 +48,7 @@ def main() -> None:
     from activelo_dist.core.ais import sequence_score
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.model.infer import load_checkpoint
-    from activelo_dist.model.scoring import PairScorer, ScoreParams, expand_pairs, reduce_pairs
+    from activelo_dist.model.scoring import PairScorer, expand_pairs, reduce_pairs
 
     cfg = load_config([])
     _, meta = load_checkpoint(args.checkpoint)

@@ -62,6 +62,10 @@ def quarantine_pool(catalog: pa.Table, strict: bool, point_columns: int = 4, che
         return quarantine(catalog, strict, point_columns, check_scans, sample_size)
     import ray
 
+    from activelo_dist.pipeline.ray_utils import init_ray
+
+    init_ray()  # asked for Ray explicitly: join or start one (no-op when it is up)
+
     par = max(1, int(ray.cluster_resources().get("CPU", 1)))
     per_block = max(1, math.ceil(n / (4 * par)))
     rows = catalog.append_column("row_index", pa.array(np.arange(n, dtype=np.int64)))

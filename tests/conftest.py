@@ -18,9 +18,14 @@ def kitti_root() -> Path:
     return KITTI_ROOT
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def ray_local():
-    """One local Ray cluster for the whole session: 2 CPUs, loopback only."""
+    """A local Ray cluster (2 CPUs, loopback only), shared by the tests while it is up.
+
+    Started on first use and kept; started again when something in between shut it down (an
+    in-process CLI command stops Ray on exit so that its log threads do not write to the restored
+    terminal). Shut down at the end of the session (``_ray_session_shutdown``).
+    """
     import ray
 
     from activelo_dist.config import RayConfig
@@ -29,7 +34,16 @@ def ray_local():
     if not ray.is_initialized():
         init_ray(RayConfig(num_cpus=2))
     yield ray
-    ray.shutdown()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _ray_session_shutdown():
+    yield
+    import sys
+
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
 
 
 @pytest.fixture(autouse=True)

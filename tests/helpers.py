@@ -41,3 +41,27 @@ def write_fake_sequence(root: Path, sequence_id: str, n_frames: int = 5, n_point
         pts = np.c_[rng.normal(0, 10, (n_points, 3)), rng.uniform(0, 1, n_points)].astype(np.float32)
         write_scan(root, sequence_id, f, pts)
     return root
+
+
+# The smallest whole active loop (one strategy, one round, 1-epoch schedule) for end-to-end
+# tests; format with root= and catalog=, replace {experiment} first.
+TINY_LOOP_CONFIG = """
+storage:
+  root: {root}
+data:
+  catalog: {catalog}
+itss:
+  u: 2
+ais:
+  h: 1
+  n_augmentations: 3
+strategy:
+  names: [activelo]
+  rounds: 1
+  epochs_init: 1
+  epochs_round: 1
+preprocessing:
+  n_points: 256
+tracking:
+  experiment: {experiment}
+"""

@@ -17,6 +17,7 @@ import pytest
 
 from activelo_dist.data.kitti import load_poses_file, read_scan, write_poses_file, write_scan
 from activelo_dist.errors import ConfigError, DataError, StorageError
+from tests.helpers import TINY_LOOP_CONFIG
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -462,26 +463,7 @@ def test_row12_data_validate_names_the_bad_scan_and_exits_1(tiny_pool, tmp_path)
 # ---------------------------------------------------------------------------------------------
 # 11: a quiet console (and the listeners of a whole `activelo run`)
 # ---------------------------------------------------------------------------------------------
-RUN_CFG = """
-storage:
-  root: {root}
-data:
-  catalog: {catalog}
-itss:
-  u: 2
-ais:
-  h: 1
-  n_augmentations: 3
-strategy:
-  names: [activelo]
-  rounds: 1
-  epochs_init: 1
-  epochs_round: 1
-preprocessing:
-  n_points: 256
-tracking:
-  experiment: quiet
-"""
+RUN_CFG = TINY_LOOP_CONFIG.replace("{experiment}", "quiet")
 
 
 @pytest.mark.slow

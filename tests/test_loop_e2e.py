@@ -14,28 +14,11 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import TINY_LOOP_CONFIG
+
 pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
-TINY = """
-storage:
-  root: {root}
-data:
-  catalog: {catalog}
-itss:
-  u: 2
-ais:
-  h: 1
-  n_augmentations: 3
-strategy:
-  names: [activelo]
-  rounds: 1
-  epochs_init: 1
-  epochs_round: 1
-preprocessing:
-  n_points: 256
-tracking:
-  experiment: e2e
-"""
+TINY = TINY_LOOP_CONFIG.replace("{experiment}", "e2e")
 
 
 @pytest.fixture(scope="module")

@@ -58,19 +58,31 @@ def written_by(path: str | Path) -> str | None:
     return stamp if isinstance(stamp, str) else None
 
 
-def probe_writable(folder: Path, what: str) -> None:
-    """Create ``folder`` and write + remove a probe file there; StorageError naming it otherwise."""
+def folder_write_error(folder: Path, prefix: str = ".activelo-probe") -> tuple[str, OSError] | None:
+    """Create ``folder`` and write + remove a probe file there: ``None``, or ``("create" | "write", error)``."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise StorageError(f"{folder}: cannot create the folder for {what} ({exc.strerror or exc})") from None
-    probe = folder / f".activelo-probe-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        return "create", exc
+    probe = folder / f"{prefix}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         with open(probe, "wb") as f:
             f.write(b"ok")
         probe.unlink()
     except OSError as exc:
-        raise StorageError(f"{folder}: not writable, cannot write {what} there ({exc.strerror or exc})") from None
+        return "write", exc
+    return None
+
+
+def probe_writable(folder: Path, what: str) -> None:
+    """Create ``folder`` and write + remove a probe file there; StorageError naming it otherwise."""
+    err = folder_write_error(folder)
+    if err is None:
+        return
+    step, exc = err
+    if step == "create":
+        raise StorageError(f"{folder}: cannot create the folder for {what} ({exc.strerror or exc})") from None
+    raise StorageError(f"{folder}: not writable, cannot write {what} there ({exc.strerror or exc})") from None
 
 
 def check_output(path: str | Path, command: str, inputs: Iterable[str | Path | None] = (), force: bool = False,

@@ -108,12 +108,6 @@ def score_pair(
     }
 
 
-def with_tree(scan: dict) -> dict:
-    from activelo_dist.model.infer import with_tree as _with_tree
-
-    return _with_tree(scan)
-
-
 def model_predictor(model, device: str = "cpu") -> Predictor:
     """Wrap the odometry net as a numpy predictor."""
     from activelo_dist.model.infer import predict_pairs
@@ -194,6 +188,8 @@ class PairScorer:
 
     def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair."""
+        from activelo_dist.model.infer import with_tree
+
         out: dict[str, list] = {}
         for k in range(len(batch["sequence_id"])):
             root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])

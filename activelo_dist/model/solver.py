@@ -136,16 +136,13 @@ def solve_point_to_plane(
     weights: torch.Tensor | None = None,
     damping: float = 1e-6,
     iterations: int = 1,
-    T_init: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Weighted point-to-plane alignment with fixed correspondences ``src[i] <-> tgt[i]``.
 
     ``-> T [B, 4, 4] float64`` mapping ``src`` onto ``tgt`` (composition of ``iterations`` steps).
     """
     T = identity(src.shape[0], device=src.device)
-    if T_init is not None:
-        T = T_init.double()
-    p = transform(T, src) if T_init is not None else src
+    p = src
     for _ in range(max(1, int(iterations))):
         dT = point_to_plane_step(p, tgt, normals, weights, damping)
         T = dT @ T

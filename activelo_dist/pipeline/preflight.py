@@ -43,18 +43,15 @@ def _is_remote_uri(uri: str) -> bool:
 
 def _probe_local_dir(path: Path) -> str | None:
     """Create ``path`` if needed and write + remove a probe file; the failure, or None."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
+    from activelo_dist.data.outputs import folder_write_error
+
+    err = folder_write_error(path, ".preflight")
+    if err is None:
+        return None
+    step, exc = err
+    if step == "create":
         return f"cannot create folder {path} ({exc.strerror or exc})"
-    probe = path / f".preflight-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    try:
-        with open(probe, "wb") as f:
-            f.write(b"ok")
-        probe.unlink()
-    except OSError as exc:
-        return f"cannot write to {path} ({exc.strerror or exc})"
-    return None
+    return f"cannot write to {path} ({exc.strerror or exc})"
 
 
 def _probe_uri(uri: str) -> str | None:

@@ -23,6 +23,7 @@ from activelo_dist.data.kitti import KittiSequence, write_kitti_poses  # noqa: F
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache
 from activelo_dist.errors import DataError, StorageError
 from activelo_dist.model.net import OdometryNet
+from activelo_dist.model.pairs import dense_batch, with_tree  # noqa: F401  (with_tree re-exported)
 
 logger = logging.getLogger(__name__)
 
@@ -135,8 +136,6 @@ def predict_pairs(
     k-d ``tree``, ``dense_planarity``) to refine against; ``T_init [B, 4, 4]``: starting poses (default
     identity); ``src_planarity [B, N]``: the source points' planarity from preprocessing.
     """
-    from activelo_dist.model.pairs import dense_batch
-
     dev = _device(model)
 
     def t(x):
@@ -168,15 +167,6 @@ def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_norma
         None if T_init is None else np.asarray(T_init)[None],
         None if src_planarity is None else np.asarray(src_planarity)[None],
     )[0]
-
-
-def with_tree(scan: dict) -> dict:
-    """The prepared scan with a k-d tree of its dense cloud (built once, reused by every query)."""
-    if "dense_xyz" in scan and "tree" not in scan:
-        from scipy.spatial import cKDTree
-
-        scan = {**scan, "tree": cKDTree(scan["dense_xyz"])}
-    return scan
 
 
 INIT_MODES = ("constant_velocity", "identity")

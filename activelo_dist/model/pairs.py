@@ -90,6 +90,15 @@ def training_pairs(
     return out
 
 
+def with_tree(scan: dict) -> dict:
+    """The prepared scan with a k-d tree of its dense cloud (built once, reused by every query)."""
+    if "dense_xyz" in scan and "tree" not in scan:
+        from scipy.spatial import cKDTree
+
+        scan = {**scan, "tree": cKDTree(scan["dense_xyz"])}
+    return scan
+
+
 def pad_stack(arrays: list[np.ndarray]) -> np.ndarray:
     """Stack ``[M_b, C]`` arrays of different lengths into ``[B, max M, C]``, padding each by repeating
     its own first rows (harmless for nearest-neighbour search: a repeated point is the same point)."""
@@ -138,12 +147,7 @@ class PairLoader:
             item["planarity"] = s["planarity"]
         size = s["xyz"].nbytes * 2 + sum(a.nbytes for v in item["graphs"].values() for a in v)
         if "dense_xyz" in s:  # the dense target and its k-d tree (built once per scan)
-            from scipy.spatial import cKDTree
-
-            item["dense_xyz"], item["dense_normals"] = s["dense_xyz"], s["dense_normals"]
-            if "dense_planarity" in s:
-                item["dense_planarity"] = s["dense_planarity"]
-            item["tree"] = cKDTree(s["dense_xyz"])
+            item.update({k: v for k, v in with_tree(s).items() if k.startswith("dense_") or k == "tree"})
             size += s["dense_xyz"].nbytes * 4
         if size <= self.memory_bytes:
             self._mem[key] = item

@@ -249,6 +249,9 @@ class EvaluationConfig(Section):
     ray_min_sequences: int = Field(4, ge=1)
     cpus_per_sequence: float = Field(1.0, gt=0)
     batch_size: int = Field(8, ge=1)  # inference batch of frame pairs
+    # Classical baselines `activelo run` evaluates once on the test split for Table I's classical
+    # rows (names as for `activelo baseline`; empty = none).
+    baselines: list[str] = []
     # Classical baselines (`activelo baseline`). Range crop for the frame-to-frame ones (0 = none).
     baseline_min_range_m: float = Field(0.0, ge=0)
     baseline_max_range_m: float = Field(0.0, ge=0)

@@ -60,3 +60,36 @@ def test_compare_cli_and_missing_experiment(store, tmp_path):
     r = subprocess.run([sys.executable, "-m", "activelo_dist", "compare", "--experiment", "nope", "--out",
                         str(tmp_path / "o"), "--set", f"storage.root={root}"], capture_output=True, text=True)
     assert r.returncode == 1 and "no experiment 'nope'" in r.stderr
+
+
+def test_paired_differences_and_their_interval(store):
+    from activelo_dist.pipeline.compare import paired_difference, paired_differences
+
+    cfg = store
+    _log_run(cfg, "activelo", 1, [(9, 5.0, 2.0), (23, 2.0, 2.0)])
+    runs = load_runs(cfg.mlflow_uri(), "cmp")
+    # seed 0: activelo avg 3.0 vs random 4.5; seed 1: 3.5 vs 6.5 -> differences -1.5, -3.0
+    d = paired_difference(runs, "activelo", "random", 9, 9, "avg/t_rel")
+    assert d["seeds"] == [0, 1] and d["diffs"] == pytest.approx([-1.5, -3.0])
+    assert d["mean"] == pytest.approx(-2.25)
+    half = 12.706204736 * 1.0606601717798212 / 2 ** 0.5  # t(0.975, 1) * sd / sqrt(n)
+    assert d["ci95"] == pytest.approx([-2.25 - half, -2.25 + half])
+    assert d["verdict"] == "undecided"  # two seeds: the interval spans 0
+    t = build_table(runs)
+    names = {(x["a"], x["b"], x["budget_a"], x["budget_b"]) for x in paired_differences(runs, t)}
+    assert ("activelo", "random", 9, 9) in names and ("activelo", "full", 23, 100) in names
+
+
+def test_verdict_when_the_interval_excludes_zero(store):
+    from activelo_dist.pipeline.compare import paired_difference
+
+    _log_run(store, "activelo", 1, [(9, 4.0, 3.0), (23, 2.0, 2.0)])
+    _log_run(store, "activelo", 2, [(9, 2.0, 3.0), (23, 2.0, 2.0)])
+    _log_run(store, "random", 2, [(9, 6.0, 4.0), (23, 2.0, 2.0)])
+    runs = load_runs(store.mlflow_uri(), "cmp")
+    # seed 0: 3.0 - 4.5 = -1.5; seed 1: 3.5 - 6.5 = -3.0; seed 2: 2.5 - 5.0 = -2.5
+    d = paired_difference(runs, "activelo", "random", 9, 9, "avg/t_rel")
+    assert d["n"] == 3 and d["mean"] == pytest.approx(-7.0 / 3)
+    assert d["ci95"][1] < 0 and d["verdict"] == "activelo better"
+    worse = paired_difference(runs, "random", "activelo", 9, 9, "avg/t_rel")
+    assert worse["verdict"] == "random worse"

@@ -2,8 +2,13 @@
 
 Per budget (the selected share of the pool at an evaluated round): each strategy per test group
 (t_rel %, r_rel °/100 m; per-pair RPE where no segment is long enough), the best of each column in
-bold, random as mean ± std over its seeds; the full-pool run as the 100 % row. Also PNG plots of
-drift vs budget per strategy and of training cost vs budget, and a cost table.
+bold, every strategy as mean ± std over its seeds; the full-pool run as the 100 % row; the
+classical baselines the run evaluated (``evaluation.baselines``) as rows of their own. Then the
+paired differences (seeds paired: same seed = same training order and augmentations) with a 95 %
+confidence interval: ActiveLO − random, − SRL, − PIL per budget (at the smallest budget ActiveLO −
+random is the ITSS ablation: ITSS' initial set against random initial sets), and ActiveLO at its
+largest budget − the full pool. Also PNG plots of drift vs budget per strategy and of training
+cost vs budget, and a cost table.
 """
 
 from __future__ import annotations
@@ -22,8 +27,8 @@ ORDER = ["full", "random", "srl", "pil", "activelo"]
 LABEL = {"full": "Full (100%)", "random": "Random", "srl": "SRL", "pil": "PIL", "activelo": "ActiveLO"}
 
 
-def load_runs(tracking_uri: str, experiment: str) -> list[dict]:
-    """Every loop run of the experiment: strategy, seed, and per-step metric values."""
+def load_runs(tracking_uri: str, experiment: str, kind: str = "loop") -> list[dict]:
+    """Every run of the experiment of ``kind`` (loop | baseline): strategy, seed, per-step metric values."""
     from mlflow.tracking import MlflowClient
 
     from activelo_dist.errors import ActiveLOError
@@ -33,7 +38,8 @@ def load_runs(tracking_uri: str, experiment: str) -> list[dict]:
     if exp is None:
         names = [e.name for e in client.search_experiments()]
         raise ActiveLOError(f"MLflow ({tracking_uri}): no experiment {experiment!r}; experiments there: {names}")
-    runs = client.search_runs([exp.experiment_id], filter_string="tags.`activelo.kind` = 'loop'", max_results=5000)
+    runs = client.search_runs([exp.experiment_id], filter_string=f"tags.`activelo.kind` = '{kind}'",
+                              max_results=5000)
     out = []
     for run in runs:
         steps: dict[int, dict[str, float]] = defaultdict(dict)
@@ -121,8 +127,82 @@ def render_markdown(t: dict, experiment: str) -> str:
                 m, sd, n = per[s][c]
                 txt = f"{m:.2f} ± {sd:.2f}" if n > 1 else f"{m:.2f}"
                 cells.append(f"**{txt}**" if len(per) > 1 and m == best[c] else txt)
-            label = LABEL.get(s, s) + (f" (n={max(v[2] for v in per[s].values())})" if s == "random" else "")
+            n_seeds = max(v[2] for v in per[s].values())
+            label = LABEL.get(s, s) + (f" (n={n_seeds})" if n_seeds > 1 else "")
             lines.append(f"| {b}% | {label} | " + " | ".join(cells) + " |")
+    for base in t.get("baselines", []):
+        cells = [f"{base['metrics'][c]:.2f}" if c in base["metrics"] else "–" for c in cols]
+        lines.append(f"| – | {base['method']} (classical) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _t_quantile(df: int) -> float:
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(0.975, df))
+
+
+def paired_difference(runs: list[dict], a: str, b: str, budget_a: float, budget_b: float, column: str) -> dict | None:
+    """Mean of (a − b) over the seeds both have at these budgets, with a 95 % t interval."""
+    def by_seed(strategy, budget):
+        out = {}
+        for run in runs:
+            if run["strategy"] != strategy:
+                continue
+            for bud, vals in evaluated_points(run):
+                if round(bud) == round(budget) and column in vals:
+                    out[run["seed"]] = vals[column]
+        return out
+
+    va, vb = by_seed(a, budget_a), by_seed(b, budget_b)
+    seeds = sorted(set(va) & set(vb))
+    if not seeds:
+        return None
+    d = np.array([va[k] - vb[k] for k in seeds])
+    mean = float(d.mean())
+    if len(d) > 1:
+        half = _t_quantile(len(d) - 1) * float(d.std(ddof=1)) / math.sqrt(len(d))
+    else:
+        half = math.inf
+    lo, hi = mean - half, mean + half
+    verdict = "undecided" if lo <= 0.0 <= hi else (f"{a} better" if hi < 0 else f"{a} worse")
+    return {"a": a, "b": b, "budget_a": round(budget_a), "budget_b": round(budget_b), "column": column,
+            "n": len(seeds), "seeds": seeds, "mean": mean, "ci95": [lo, hi], "verdict": verdict,
+            "diffs": d.tolist()}
+
+
+def paired_differences(runs: list[dict], t: dict) -> list[dict]:
+    """The comparisons the paper's claims rest on (lower drift is better, so a < 0 favours a)."""
+    cols = [c for c in t["columns"] if c.startswith("avg/")]
+    budgets = [b for b in t["table"] if b < 100]
+    out = []
+    for b in budgets:
+        for other in ("random", "srl", "pil"):
+            for c in cols:
+                d = paired_difference(runs, "activelo", other, b, b, c)
+                if d is not None:
+                    out.append(d)
+    if budgets and 100 in t["table"]:
+        for c in cols:
+            d = paired_difference(runs, "activelo", "full", max(budgets), 100, c)
+            if d is not None:
+                out.append(d)
+    return out
+
+
+def render_differences(diffs: list[dict]) -> str:
+    if not diffs:
+        return ""
+    lines = ["## Paired differences (seeds paired; 95 % t interval; < 0 favours the first)", "",
+             "| comparison | budget | column | n | mean | 95 % CI | verdict |", "|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        name = f"{LABEL.get(d['a'], d['a'])} − {LABEL.get(d['b'], d['b'])}"
+        if d["b"] == "random" and d["budget_a"] == min(x["budget_a"] for x in diffs):
+            name += " (ITSS ablation)"
+        budget = f"{d['budget_a']}%" + (f" vs {d['budget_b']}%" if d["budget_b"] != d["budget_a"] else "")
+        lo, hi = d["ci95"]
+        ci = "–" if not math.isfinite(lo) else f"[{lo:+.2f}, {hi:+.2f}]"
+        lines.append(f"| {name} | {budget} | {d['column']} | {d['n']} | {d['mean']:+.2f} | {ci} | {d['verdict']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -226,10 +306,14 @@ def compare(tracking_uri: str, experiment: str, out_dir: str | Path) -> dict:
 
         raise ActiveLOError(f"MLflow experiment {experiment!r} has no loop runs (run 'activelo run' first)")
     t = build_table(runs)
-    md = render_markdown(t, experiment) + "\n" + render_costs(cost_rows(runs))
+    t["baselines"] = [{"method": b["strategy"], "metrics": b["steps"].get(0, {})}
+                      for b in sorted(load_runs(tracking_uri, experiment, kind="baseline"), key=lambda b: b["strategy"])]
+    diffs = paired_differences(runs, t)
+    md = render_markdown(t, experiment) + "\n" + render_differences(diffs) + "\n" + render_costs(cost_rows(runs))
     (out_dir / "table.md").write_text(md)
     (out_dir / "table.json").write_text(json.dumps({"table": {str(k): v for k, v in t["table"].items()},
-                                                    "columns": t["columns"], "costs": cost_rows(runs)},
+                                                    "columns": t["columns"], "baselines": t["baselines"],
+                                                    "paired_differences": diffs, "costs": cost_rows(runs)},
                                                    indent=1))
     pngs = plot(runs, t, out_dir)
     return {"markdown": str(out_dir / "table.md"), "plots": [str(p) for p in pngs], "n_runs": len(runs), "text": md}

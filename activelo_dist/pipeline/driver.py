@@ -5,6 +5,11 @@ each joined, remaining), runs ITSS for S_init, then per round: train (Ray Train,
 same model: E_init epochs first, E_round per round after), evaluate on the test groups, score the
 remaining pool (Ray Data actor pool), add the top h, until the rounds or the budget run out.
 
+The seed of a run changes everything that is random in it: the training order and augmentations
+(``train.seed + seed``), the AIS augmentations, and random's picks; ITSS stays deterministic. Runs
+that would compute the very same thing (activelo, srl and pil share their round-0 model for a
+seed) reuse one another's training, evaluation and scores (``strategy.share_training``).
+
 State is written atomically after every step (``state.json`` in the run folder); a job killed at
 any point and started again with the same config resumes after the last completed step.
 """
@@ -102,6 +107,8 @@ class ActiveLoop:
         self.state = load_state(self.state_path) or RunState(strategy, self.seed, self.run_dir.name)
         if self.state.strategy != strategy or self.state.seed != self.seed:
             raise ConfigError(f"{self.state_path}: belongs to {self.state.strategy}/seed {self.state.seed}")
+        # the run's seed moves the training order and augmentations (seed 0 = train.seed itself)
+        self.train_cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": cfg.train.seed + self.seed})})
 
     # -- helpers -------------------------------------------------------------------------------
     def _save(self) -> None:
@@ -203,7 +210,7 @@ class ActiveLoop:
             if self.progress is not None:  # the console reads Ray Train's epoch reports there
                 self.progress.update(train_dir=str(cfg.root_path() / "ray_results" / f"train-{key}"),
                                      epoch_from=st.global_epoch, epoch_to=st.global_epoch + epochs)
-            res = train_model(cfg, self.catalog_path, ids, epochs, st.checkpoint,
+            res = train_model(self.train_cfg, self.catalog_path, ids, epochs, st.checkpoint,
                               run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
             res = {k: v for k, v in res.items() if k != "history"} | {"history": res.get("history", [])}
             if cfg.strategy.share_training:
@@ -232,7 +239,7 @@ class ActiveLoop:
         history = [sorted(s["sequence_id"] for s in st.selected if s["round"] <= k) for k in range(r + 1)]
         sched = [cfg.strategy.epochs_full if self.strategy.selects_all else
                  (cfg.strategy.epochs_init if k == 0 else cfg.strategy.epochs_round) for k in range(r + 1)]
-        blob = json.dumps({"h": history, "e": sched, "seed": cfg.train.seed, "full": self.strategy.selects_all,
+        blob = json.dumps({"h": history, "e": sched, "seed": self.train_cfg.train.seed, "full": self.strategy.selects_all,
                            "model": config_to_dict(cfg)["model"], "train": config_to_dict(cfg)["train"],
                            "pre": config_to_dict(cfg)["preprocessing"], "cat": str(self.catalog_path)},
                           sort_keys=True)
@@ -245,8 +252,19 @@ class ActiveLoop:
         self._phase(r, "evaluate", f"split {self.cfg.evaluation.split}")
         t0 = time.perf_counter()
         out_dir = self.run_dir / f"eval_round{r:02d}"
-        res = evaluate_checkpoint(self.cfg, st.checkpoint, self.catalog_path, split=self.cfg.evaluation.split,
-                                  out_dir=out_dir)
+        key = st.round_record(r).get("training_key")
+        shared = None
+        if self.cfg.strategy.share_training and key:
+            shared = self.cfg.root_path() / "shared_training" / f"eval-{key}-{self._eval_key()}"
+        if shared is not None and (shared / "done.json").is_file():
+            logger.info("[%s] round %d: reusing the evaluation of training %s", st.run_name, r, key)
+            res = json.loads((shared / "done.json").read_text())
+            out_dir = shared
+        else:
+            res = evaluate_checkpoint(self.cfg, st.checkpoint, self.catalog_path, split=self.cfg.evaluation.split,
+                                      out_dir=out_dir)
+            if shared is not None:
+                _publish_dir(out_dir, shared, res)
         wall = time.perf_counter() - t0
         metrics = flatten_eval(res)
         rec = st.round_record(r)
@@ -264,10 +282,25 @@ class ActiveLoop:
         remaining = self.remaining()
         self._phase(r, "score", f"{len(remaining)} sequences")
         t0 = time.perf_counter()
-        table = score_sequences(self.cfg, st.checkpoint, read_catalog(self.catalog_path), remaining, r,
-                                seed=self.seed)
+        path = self.run_dir / f"scores_round{r:02d}.parquet"
+        shared = self._shared_scores_path(r, remaining)
+        if shared is not None and shared.is_file():
+            import shutil
+
+            import pyarrow.parquet as pq
+
+            logger.info("[%s] round %d: reusing scores %s (same model, seed and remaining pool)", st.run_name, r,
+                        shared.name)
+            table = pq.read_table(shared)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(shared, path)
+        else:
+            table = score_sequences(self.cfg, st.checkpoint, read_catalog(self.catalog_path), remaining, r,
+                                    seed=self.seed)
+            path = write_scores(table, path)
+            if shared is not None:
+                write_scores(table, shared)
         wall = time.perf_counter() - t0
-        path = write_scores(table, self.run_dir / f"scores_round{r:02d}.parquet")
         st.costs["sequence_passes_scored"] += len(remaining)
         st.costs["pairs_scored"] += int(pc.sum(table.column("n_pairs")).as_py() or 0)
         rec = st.round_record(r)
@@ -277,6 +310,24 @@ class ActiveLoop:
         tracker.log_round(r, {"wall_score_s": wall, **self._cost_metrics(r)})
         tracker.log_artifact(path, f"round{r:02d}")
         self._mark(f"score:{r}")
+
+    def _eval_key(self) -> str:
+        blob = json.dumps({"evaluation": config_to_dict(self.cfg)["evaluation"], "cat": str(self.catalog_path)},
+                          sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:8]
+
+    def _shared_scores_path(self, r: int, remaining: pa.Array) -> Path | None:
+        """Where scores of this model, seed and remaining pool are shared (None: not shared)."""
+        key = self.state.round_record(r).get("training_key")
+        if not (self.cfg.strategy.share_training and key):
+            return None
+        h = hashlib.sha256()
+        h.update(json.dumps({"k": key, "seed": self.seed, "r": r, "ais": config_to_dict(self.cfg)["ais"]},
+                            sort_keys=True).encode())
+        ids = remaining.take(pc.sort_indices(remaining)).cast(pa.large_string())  # order-free digest, columnar
+        for buf in ids.buffers()[1:]:
+            h.update(memoryview(buf))
+        return self.cfg.root_path() / "shared_training" / f"scores-{h.hexdigest()[:16]}.parquet"
 
     def select(self, r: int) -> None:
         st, cfg = self.state, self.cfg
@@ -360,6 +411,23 @@ class ActiveLoop:
         }
 
 
+def _publish_dir(src: Path, dst: Path, res: dict) -> None:
+    """Copy an evaluation folder to its shared place, ``done.json`` (the result) last."""
+    import shutil
+
+    tmp = dst.with_name(dst.name + f".{os.getpid()}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    if src.is_dir():
+        shutil.copytree(src, tmp)
+    else:
+        tmp.mkdir(parents=True)
+    (tmp / "done.json").write_text(json.dumps(res, default=float))
+    if dst.exists():
+        shutil.rmtree(dst)
+    os.replace(tmp, dst)
+
+
 def flatten_eval(res: dict) -> dict:
     """Evaluation JSON → flat MLflow metrics: t_rel/r_rel/rpe per group and their average."""
     out: dict[str, float] = {}
@@ -426,6 +494,39 @@ def check_budget(cfg: Config, catalog_path: Path) -> None:
                           f"'{cfg.itss.domain}' (itss.domain) to choose the initial set from")
 
 
+def run_baselines(cfg: Config, catalog_path: Path, progress: ProgressWriter | None = None) -> list[dict]:
+    """The classical rows of Table I: every ``evaluation.baselines`` method on the test split, once.
+
+    Results are kept under ``<storage.root>/baselines/`` keyed by the catalog and the evaluation
+    settings, so a resumed or repeated job reuses them; each is logged as one MLflow run."""
+    from activelo_dist.data.baselines import check_method
+    from activelo_dist.pipeline.evaluate import evaluate_baseline, write_result
+    from activelo_dist.pipeline.tracking import log_baseline
+
+    out = []
+    ev = config_to_dict(cfg)["evaluation"]
+    key = hashlib.sha256(json.dumps({"ev": ev, "cat": str(catalog_path)}, sort_keys=True).encode()).hexdigest()[:10]
+    for method in cfg.evaluation.baselines:
+        check_method(method)
+        path = cfg.root_path() / "baselines" / f"{method}-{key}.json"
+        if path.is_file():
+            res = json.loads(path.read_text())
+        else:
+            if progress is not None:
+                progress.update(run=f"baseline-{method}", phase="evaluate", detail=f"classical baseline {method}",
+                                round=0, n_rounds=0)
+            t0 = time.perf_counter()
+            res = evaluate_baseline(cfg, method, catalog_path, split=cfg.evaluation.split,
+                                    out_dir=path.with_suffix(""))
+            res["wall_s"] = time.perf_counter() - t0
+            write_result(res, path, "activelo run (baselines)")
+            logger.info("baseline %s: %.0f s, avg t_rel %s", method, res["wall_s"], (res.get("avg") or {}).get("t_rel"))
+        metrics = flatten_eval(res)
+        log_baseline(cfg, method, metrics, path)
+        out.append({"method": method, "result": str(path), "metrics": metrics})
+    return out
+
+
 def run_name(strategy: str, seed: int) -> str:
     return f"{strategy}-s{seed}"
 
@@ -449,17 +550,19 @@ class LoopDriver:
         progress.update(phase="pool", detail="generate or check the pool", run="", n_runs=0)
         catalog = prepare_catalog(cfg, ensure_pool(cfg))
         check_budget(cfg, catalog)
-        plan = [(name, seed) for name in cfg.strategy.names
-                for seed in (cfg.strategy.seeds if name == "random" else cfg.strategy.seeds[:1])]
+        # every strategy over every seed; seed-major, so a stopped benchmark has whole seeds
+        plan = [(name, seed) for seed in cfg.strategy.seeds for name in cfg.strategy.names]
         loops = [ActiveLoop(cfg, catalog, name, seed, exp_dir / run_name(name, seed), progress)
                  for name, seed in plan]
         progress.update(n_runs=len(loops), steps_total=sum(lp.planned_steps() for lp in loops),
                         steps_done=sum(len(lp.state.steps_done) for lp in loops))
+        baselines = run_baselines(cfg, catalog, progress) if loops and loops[0].has_test else []
         results = []
         for i, loop in enumerate(loops):
             progress.update(run_index=i + 1, run=loop.state.run_name)
             results.append(loop.run())
-        summary = {"experiment": cfg.tracking.experiment, "catalog": str(catalog), "runs": results}
+        summary = {"experiment": cfg.tracking.experiment, "catalog": str(catalog), "runs": results,
+                   "baselines": baselines}
         out = exp_dir / "summary.json"
         out.write_text(json.dumps(summary, indent=1, default=float))
         summary["summary_path"] = str(out)
@@ -474,11 +577,14 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
     progress display reads ``<experiment dir>/progress.json`` then)."""
     import ray
 
+    from activelo_dist.data.baselines import check_method
     from activelo_dist.pipeline.preflight import preflight
     from activelo_dist.pipeline.ray_utils import init_ray
 
     for name in cfg.strategy.names:
         get_strategy(name)  # unknown names fail before any work
+    for method in cfg.evaluation.baselines:
+        check_method(method)
     if "://" in cfg.storage.root:
         raise ConfigError(
             f"storage.root {cfg.storage.root!r}: the active loop keeps its pool, run state and checkpoints on a "

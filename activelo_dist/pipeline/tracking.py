@@ -110,3 +110,30 @@ class Tracker:
         if checkpoint and Path(checkpoint).is_dir():
             self.client.log_artifacts(run_id, str(checkpoint), "final/model")
         self.client.set_terminated(run_id, "FINISHED")
+
+
+def log_baseline(cfg: Config, method: str, metrics: dict, result_path: Path) -> str | None:
+    """One MLflow run per classical baseline of the experiment (tag ``activelo.kind = baseline``);
+    an existing run of the same method and result is kept (a resumed job logs nothing twice)."""
+    if not cfg.tracking.enabled:
+        return None
+    import time
+
+    from mlflow.entities import Metric, Param
+
+    client = get_client(cfg)
+    artifact_root = cfg.root_path() / "mlartifacts" if cfg.mlflow_uri().startswith("sqlite:") else None
+    exp_id = get_or_create_experiment(client, cfg.tracking.experiment, artifact_root)
+    found = client.search_runs([exp_id], filter_string=f"tags.`activelo.kind` = 'baseline' and tags.method = '{method}'",
+                               max_results=10)
+    for run in found:
+        if run.data.params.get("result") == str(result_path) and run.info.status == "FINISHED":
+            return run.info.run_id
+    run = client.create_run(exp_id, run_name=f"baseline-{method}",
+                            tags={"activelo.kind": "baseline", "method": method, "strategy": method})
+    ts = int(time.time() * 1000)
+    ms = [Metric(k, float(v), ts, 0) for k, v in metrics.items() if v is not None and math.isfinite(float(v))]
+    client.log_batch(run.info.run_id, metrics=ms, params=[Param("method", method), Param("result", str(result_path))])
+    client.log_artifact(run.info.run_id, str(result_path), "")
+    client.set_terminated(run.info.run_id, "FINISHED")
+    return run.info.run_id

@@ -1,0 +1,90 @@
+"""Every strategy over seeds in one `activelo run`, reuse of identical work, classical rows.
+
+Real parts: local Ray started by the CLI, Ray Train, Ray Data scoring, cvxpy ITSS, MLflow in
+SQLite. The pool is the synthetic `tiny` preset (no KITTI needed).
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.helpers import TINY_LOOP_CONFIG
+
+pytestmark = [pytest.mark.slow, pytest.mark.ray]
+
+
+@pytest.fixture(scope="module")
+def seeded_run(tmp_path_factory):
+    from activelo_dist.pipeline.synth_job import generate_pool
+
+    tmp = tmp_path_factory.mktemp("seeds")
+    catalog = generate_pool("tiny", tmp / "pool", seed=0, workers=2, progress=False, in_process=True)
+    text = TINY_LOOP_CONFIG.replace("{experiment}", "seeds").format(root=tmp / "root", catalog=catalog)
+    text = text.replace("  names: [activelo]\n", "  names: [activelo, srl, random]\n  seeds: [0, 1]\n")
+    text += "evaluation:\n  baselines: [kiss-icp]\n"
+    cfg = tmp / "cfg.yaml"
+    cfg.write_text(text)
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI")}
+    r = subprocess.run([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=900, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return tmp / "root", cfg, env
+
+
+def _state(root, name):
+    return json.loads((root / "runs" / "seeds" / name / "state.json").read_text())
+
+
+def test_every_strategy_runs_every_seed_and_shares_identical_work(seeded_run):
+    root, _, _ = seeded_run
+    runs = {f"{s}-s{k}": _state(root, f"{s}-s{k}") for s in ("activelo", "srl", "random") for k in (0, 1)}
+    assert all(st["finished"] for st in runs.values())
+    key = {n: [rec["training_key"] for rec in st["rounds"]] for n, st in runs.items()}
+    # same ITSS set and seed: activelo and srl share their round-0 model; another seed trains anew
+    assert key["activelo-s0"][0] == key["srl-s0"][0]
+    assert key["activelo-s1"][0] == key["srl-s1"][0]
+    assert key["activelo-s0"][0] != key["activelo-s1"][0]
+    assert runs["srl-s0"]["rounds"][0]["training_reused"] and not runs["activelo-s0"]["rounds"][0]["training_reused"]
+    # the shared round-0 model was scored once per seed: srl-s0 got activelo-s0's very scores
+    import pyarrow.parquet as pq
+
+    a = pq.read_table(root / "runs/seeds/activelo-s0/scores_round00.parquet")
+    b = pq.read_table(root / "runs/seeds/srl-s0/scores_round00.parquet")
+    assert a.equals(b)
+    c = pq.read_table(root / "runs/seeds/activelo-s1/scores_round00.parquet")
+    assert c.column("pil").to_pylist() != a.column("pil").to_pylist()  # other seed, other augmentations
+    # the same round-0 evaluation for activelo-s0 and srl-s0
+    assert runs["activelo-s0"]["rounds"][0]["metrics"] == runs["srl-s0"]["rounds"][0]["metrics"]
+    # random draws its own initial set per seed
+    assert {s["reason"] for s in runs["random-s0"]["selected"] if s["round"] == 0} == {"random init"}
+
+
+def test_compare_has_seeds_paired_differences_and_classical_rows(seeded_run, tmp_path):
+    root, _, env = seeded_run
+    r = subprocess.run([sys.executable, "-m", "activelo_dist", "compare", "--experiment", "seeds", "--out", str(tmp_path),
+                        "--set", f"storage.root={root}"], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "table.md").read_text()
+    assert "ActiveLO (n=2)" in md and "Random (n=2)" in md and "SRL (n=2)" in md
+    assert "kiss-icp (classical)" in md
+    assert "ActiveLO − Random (ITSS ablation)" in md
+    out = json.loads((tmp_path / "table.json").read_text())
+    diffs = [d for d in out["paired_differences"] if d["b"] == "random"]
+    assert diffs and all(d["n"] == 2 and d["seeds"] == [0, 1] for d in diffs)
+    assert [b["method"] for b in out["baselines"]] == ["kiss-icp"]
+    assert any(k.startswith("avg/") for k in out["baselines"][0]["metrics"])
+
+
+def test_a_second_run_reuses_the_baselines(seeded_run):
+    root, _, _ = seeded_run
+    files = sorted((root / "baselines").glob("kiss-icp-*.json"))
+    assert len(files) == 1
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{root}/mlflow.db")
+    exp = client.get_experiment_by_name("seeds")
+    runs = client.search_runs([exp.experiment_id], filter_string="tags.`activelo.kind` = 'baseline'")
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"

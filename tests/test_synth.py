@@ -149,9 +149,12 @@ def test_snow_model_figures():
     light, heavy = SnowModel(WeatherSpec(kind="snow", snow_rate_mm_h=0.5), sensor), SnowModel(
         WeatherSpec(kind="snow", snow_rate_mm_h=5.0), sensor)
     assert 0 < light.expected_flakes_per_ray < heavy.expected_flakes_per_ray
-    # Only larger flakes are detectable farther away; the hazard saturates within the flake range.
-    D = heavy.detectable_diameter(np.array([2.0, 5.0, 10.0, 20.0]))
+    # Beyond the receiver overlap's rise only larger flakes are detectable farther away; inside
+    # its start no flake is (near-field blanking of weak echoes, calibrated on WADS).
+    D = heavy.detectable_diameter(np.array([8.0, 10.0, 15.0, 20.0]))
     assert np.all(np.diff(D) > 0)
+    assert np.all(np.isinf(heavy.detectable_diameter(np.array([1.0, 2.0, 2.9]))))
+    assert heavy.overlap(2.0) == 0.0 and heavy.overlap(8.0) == 1.0
     assert heavy.transmittance(50.0) < light.transmittance(50.0) < 1.0
     clear = SnowModel(WeatherSpec(kind="clear", snow_rate_mm_h=3.0), sensor)  # kind wins over the rate
     assert clear.alpha == 0.0 and clear.expected_flakes_per_ray == 0.0

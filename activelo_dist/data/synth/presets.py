@@ -91,13 +91,22 @@ class WeatherSpec(_Spec):
     # Extinction alpha = c * R^b (1/m), i.e. Koschmieder visibility V = 3.912 / alpha = 1.0 km * R^-0.7.
     extinction_c: float = Field(3.9e-3, ge=0)
     extinction_b: float = Field(0.7, gt=0)
-    # Flake optical diameters ~ exponential with this mean (mm).
-    flake_mean_diameter_mm: float = Field(2.0, gt=0)
+    # Flake effective optical diameters ~ exponential with this mean (mm; fitted on WADS at 5 mm/h).
+    flake_mean_diameter_mm: float = Field(0.8, gt=0)
     flake_reflectance: float = Field(0.9, gt=0, le=1)
-    # Fraction of beam-crossing flakes that register as an echo (calibration, docs/synth.md).
-    flake_detection_efficiency: float = Field(0.1, ge=0, le=1)
+    # Fraction of beam-crossing flakes that register as an echo (fitted on WADS, docs/synth.md).
+    flake_detection_efficiency: float = Field(0.12, ge=0, le=1)
     # Beyond this range no flake is considered (their echo is far below threshold anyway).
     flake_max_range_m: float = Field(30.0, gt=0)
+    # Receiver near-field overlap for weak flake echoes (weather.py): 0 up to start, smooth rise
+    # to 1 at full. Calibrated on WADS: no flakes in the first ~2 m, most at 5-10 m.
+    flake_overlap_start_m: float = Field(3.0, ge=0)
+    flake_overlap_full_m: float = Field(8.0, ge=0)
+    # Flake echoes report rho_f f T O rounded down to steps of this size: one count of a Velodyne-style
+    # reflectivity scale (100 counts = white diffuse), so weak flake echoes read 0. 0 = no steps.
+    flake_intensity_step: float = Field(0.01, ge=0, le=1)
+    # Flake echoes of an apparent reflectance below this read 0 (intensity noise floor of weak echoes).
+    flake_intensity_floor: float = Field(0.025, ge=0, le=1)
     # Extra per-ray dropout per mm/h (window contamination, multiple scattering), capped.
     dropout_per_mm_h: float = Field(0.01, ge=0)
     max_weather_dropout: float = Field(0.3, ge=0, lt=1)

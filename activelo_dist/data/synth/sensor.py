@@ -11,11 +11,12 @@ frame's pose. Per ray, in this order (docs/synth.md):
    then reaches 42 m, the spec's "50 m for pavement"). Detected when ``S >= J``, J a per-ray
    log-normal threshold jitter (soft range limit).
 3. Falling snow (weather.py): the first detectable flake on the ray, if nearer than the surface,
-   returns an echo ``S_f``; the sensor reports the strongest return (HDL-64E in KITTI), so the
+   returns an echo ``S_f`` (receiver overlap included: no flake echoes in the first ~3 m); the sensor reports the strongest return (HDL-64E in KITTI), so the
    flake wins when ``S_f > S_s``; it also shadows a fraction f_flake of the beam from the surface.
 4. Dropout: sensor dropout plus the weather's; range noise N(0, sigma_r); min/max range cut.
 5. Reported reflectance: ``rho * (0.4 + 0.6 cos(incidence)) * T(r) * (1 - f_flake) + noise`` in [0, 1];
-   a flake reports ``rho_f * f * T(r_f)``.
+   a flake reports ``rho_f * f * T(r_f) * O(r_f)``, 0 below a floor, in 0.01 steps, no noise
+   (``SnowModel.flake_intensity``: weak flake echoes read 0).
 """
 
 from __future__ import annotations
@@ -192,7 +193,7 @@ class Lidar:
             first = np.flatnonzero(r_f < r_s)
             rf = r_f[first]
             fill = snow.fill_fraction(D_f[first], rf)
-            S_f = snow.rho_f * fill * snow.transmittance(rf) * self.C / rf**2
+            S_f = snow.flake_signal(D_f[first], rf)  # weak echo: receiver overlap included
             S_s[first] *= (1.0 - fill).astype(f32)  # the flake shadows part of the beam
             win = (S_f >= jitter[first]) & (S_f > S_s[first])  # strongest return
             use_f = np.zeros(n, dtype=bool)
@@ -200,7 +201,7 @@ class Lidar:
             r = r_s.copy()
             r[first[win]] = rf[win]
             flake_inten = np.zeros(n, dtype=f32)
-            flake_inten[first[win]] = snow.rho_f * fill[win] * snow.transmittance(rf[win])
+            flake_inten[first[win]] = snow.flake_intensity(D_f[first[win]], rf[win])
             shadow = np.ones(n, dtype=f32)
             shadow[first] = 1.0 - fill
         else:
@@ -230,5 +231,7 @@ class Lidar:
         pts = np.empty((len(idx), 4), dtype=f32)
         dirs_local = self.dirs32[idx] @ self.phase_rotation(phase).T.astype(f32)
         pts[:, :3] = dirs_local * r[idx, None]
+        if use_f is not None:
+            inten_noise[idx[fi]] = 0.0  # a flake reports its quantised weak echo (weather.py), no texture noise
         pts[:, 3] = np.clip(inten + inten_noise[idx], 0.0, 1.0)
         return pts, label

@@ -5,6 +5,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 KITTI_ROOT = Path(os.environ.get("ACTIVELO_KITTI_ROOT", REPO.parent / "shared" / "data" / "kitti"))
+WADS_ROOT = Path(os.environ.get("ACTIVELO_WADS_ROOT", REPO.parent / "shared" / "data" / "wads"))
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 # Local test clusters stay on the loopback (see activelo_dist/pipeline/ray_utils.py).
@@ -16,6 +17,13 @@ def kitti_root() -> Path:
     if not (KITTI_ROOT / "poses").is_dir():
         pytest.skip(f"real KITTI slice not found at {KITTI_ROOT} (set ACTIVELO_KITTI_ROOT or place ../shared/data/kitti)")
     return KITTI_ROOT
+
+
+@pytest.fixture(scope="session")
+def wads_root() -> Path:
+    if not (WADS_ROOT / "sequences" / "36" / "velodyne").is_dir():
+        pytest.skip(f"real WADS scans not found at {WADS_ROOT} (set ACTIVELO_WADS_ROOT or place ../shared/data/wads)")
+    return WADS_ROOT
 
 
 @pytest.fixture

@@ -89,3 +89,43 @@ def load_wads(root: str | Path, sequence: str = "36") -> list[tuple[np.ndarray, 
         lab = np.fromfile(seq / "labels" / (f.stem + ".label"), dtype=np.uint32)
         out.append((pts, lab))
     return out
+
+
+# Scenes and seeds of the calibration (benchmarks/snow_calibration.py, tests/test_snow_calibration.py).
+CALIBRATION_SCENES = ("suburban", "urban", "open")
+CALIBRATION_SEEDS = (1, 2)
+HEAVY_SNOW_MM_H = 5.0  # the generator's heavy snow, calibrated on WADS
+LIGHT_SNOW_MM_H = 1.0
+
+
+def synthetic_snow_scans(rate_mm_h: float, scenes=CALIBRATION_SCENES, seeds=CALIBRATION_SEEDS, n_scans: int = 3,
+                         sensor=None, nthreads: int = 0, weather_overrides: dict | None = None,
+                         ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Generated snowy scans in memory: ``[(scene, points [M, 4], labels [M])]``, every frame of every world.
+
+    One procedural world per (scene, seed) with the default snow model at ``rate_mm_h`` (plus
+    ``weather_overrides``), BENCH32 sensor unless ``sensor``, two vehicles, ``n_scans`` frames.
+    """
+    from activelo_dist.data.synth.generate import build_world
+    from activelo_dist.data.synth.presets import (
+        BENCH32,
+        SceneSpec,
+        SequenceSpec,
+        TrafficSpec,
+        TrajectorySpec,
+        WeatherSpec,
+    )
+
+    sensor = BENCH32 if sensor is None else sensor
+    weather = WeatherSpec(kind="snow", snow_rate_mm_h=float(rate_mm_h), **(weather_overrides or {}))
+    out = []
+    for scene in scenes:
+        for seed in seeds:
+            spec = SequenceSpec(sequence_id=f"cal-{scene}-{seed}", index=0, seed=int(seed), sensor=sensor, weather=weather,
+                                scene=SceneSpec(scene_type=scene), traffic=TrafficSpec(n_vehicles=2),
+                                trajectory=TrajectorySpec(n_scans=n_scans, style="suburban"))
+            world = build_world(spec, nthreads=nthreads)
+            for f in world.scan_frames:
+                pts, lab = world.scan(int(f))
+                out.append((scene, pts, lab))
+    return out

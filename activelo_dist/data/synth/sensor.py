@@ -11,8 +11,9 @@ frame's pose. Per ray, in this order (docs/synth.md):
    then reaches 42 m, the spec's "50 m for pavement"). Detected when ``S >= J``, J a per-ray
    log-normal threshold jitter (soft range limit).
 3. Falling snow (weather.py): the first detectable flake on the ray, if nearer than the surface,
-   returns an echo ``S_f`` (receiver overlap included: no flake echoes in the first ~3 m); the sensor reports the strongest return (HDL-64E in KITTI), so the
-   flake wins when ``S_f > S_s``; it also shadows a fraction f_flake of the beam from the surface.
+   returns an echo ``S_f`` (receiver overlap included: no flake echoes in the first ~3 m); the
+   sensor reports the strongest return (HDL-64E in KITTI), so the flake wins when ``S_f > S_s``;
+   it also shadows a fraction f_flake of the beam from the surface.
 4. Dropout: sensor dropout plus the weather's; range noise N(0, sigma_r); min/max range cut.
 5. Reported reflectance: ``rho * (0.4 + 0.6 cos(incidence)) * T(r) * (1 - f_flake) + noise`` in [0, 1];
    a flake reports ``rho_f * f * T(r_f) * O(r_f)``, 0 below a floor, in 0.01 steps, no noise

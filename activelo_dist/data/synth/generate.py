@@ -137,7 +137,8 @@ def build_world(spec: SequenceSpec, nthreads: int = 0) -> SequenceWorld:
     corridor = cKDTree(road[inside])
     s_range = (float(s_frames[scan_frames[0]] - margin), float(s_frames[scan_frames[-1]] + margin))
 
-    static = build_static_world(spec.scene, path, s_range, bounds, corridor, terrain, _rng(spec.seed, "scene"))
+    static = build_static_world(spec.scene, path, s_range, bounds, corridor, terrain, _rng(spec.seed, "scene"),
+                                snowy=spec.weather.kind == "snow")
     static_layer = MeshLayer(static.vertices, static.triangles, static.labels, static.albedo)
     # Highway traffic for highway drives (procedural style, or a fast KITTI replay such as 01).
     mean_speed = float(s_frames[-1] / max(len(s_frames) - 1, 1) * sp.rate_hz)

@@ -9,8 +9,9 @@ rebuilding the whole world (measured, docs/synth.md).
 
 Object placement follows the road: along the part of the ego path that the scanned frames can
 see, each side gets the structures of the scene type (urban: building frontage, poles, street
-trees, parked cars; suburban: set-back houses, hedges, many trees; open: a few posts, trees,
-a far farm building, guard rails). Nothing is placed on the road corridor of *any* pass of the
+trees, parked cars; suburban: set-back houses, hedges, many trees; open: banks with gaps,
+a ditch, guard rails on posts, delineators, utility poles, signs, field fences, tree clusters,
+hedgerows, now and then a farm). Nothing is placed on the road corridor of *any* pass of the
 trajectory near the region (KITTI drives revisit places).
 """
 
@@ -174,10 +175,15 @@ def _along(rng: np.random.Generator, s0: float, s1: float, gap: tuple[float, flo
 class _Placer:
     """Puts objects beside the road, refusing any footprint that reaches into a road corridor."""
 
-    def __init__(self, path: ArcPath, corridor: cKDTree, terrain: Terrain, soup: MeshSoup, bounds):
+    def __init__(self, path: ArcPath, corridor: cKDTree, terrain: Terrain, soup: MeshSoup, bounds, drop=None):
         self.path, self.corridor, self.terrain, self.soup = path, corridor, terrain, soup
         self.bounds = bounds
+        self.drop = drop  # xy -> how far the ground mesh lies below the smooth terrain (a ditch)
         self.n = 0
+
+    def ground(self, xy: np.ndarray) -> np.ndarray:
+        h = self.terrain.height(xy)
+        return h - self.drop(xy) if self.drop is not None else h
 
     def _frame(self, s: float, lateral: float):
         xy = self.path.offset(np.array([s]), np.array([lateral]))[0]
@@ -191,8 +197,11 @@ class _Placer:
         d, _ = self.corridor.query(pts)
         return bool(np.min(d) >= clearance)
 
-    def box(self, s, lateral, size, label, albedo, clearance, yaw_jitter=0.0, rng=None, sink=0.5) -> bool:
-        """A box of ``size = (along, across, height)`` whose near face is ``lateral`` from the path."""
+    def box(self, s, lateral, size, label, albedo, clearance, yaw_jitter=0.0, rng=None, sink=0.5, lift=None) -> bool:
+        """A box of ``size = (along, across, height)`` whose near face is ``lateral`` from the path.
+
+        ``lift``: the box floats this high above the ground (a rail, a sign plate, a cross-arm)
+        instead of standing on it sunk by ``sink``."""
         L, W, H = size
         side = np.sign(lateral) if lateral != 0 else 1.0
         xy, yaw = self._frame(s, lateral + side * W / 2)
@@ -202,7 +211,10 @@ class _Placer:
         corners = np.array([[u * L / 2, v * W / 2] for u in (-1, 0, 1) for v in (-1, 0, 1)]) @ R.T + xy
         if not self._clear(corners, clearance):
             return False
-        z0 = float(self.terrain.height(corners).min()) - sink
+        if lift is not None:
+            z0, sink = float(self.ground(xy[None])[0]) + lift, 0.0
+        else:
+            z0 = float(self.ground(corners).min()) - sink
         self.soup.add_template("box", (L, W, H + sink), yaw, (xy[0], xy[1], z0), label, albedo)
         self.n += 1
         return True
@@ -211,7 +223,7 @@ class _Placer:
         xy, _ = self._frame(s, lateral)
         if not self._clear(xy[None], clearance):
             return False
-        z0 = float(self.terrain.height(xy[None])[0]) - 0.3
+        z0 = float(self.ground(xy[None])[0]) - 0.3
         self.soup.add_template("cylinder", (radius, radius, height + 0.3), 0.0, (xy[0], xy[1], z0), LABELS["pole"], albedo)
         self.n += 1
         return True
@@ -220,7 +232,7 @@ class _Placer:
         xy, _ = self._frame(s, lateral)
         if not self._clear(xy[None], clearance):
             return False
-        z0 = float(self.terrain.height(xy[None])[0]) - 0.3
+        z0 = float(self.ground(xy[None])[0]) - 0.3
         trunk_r, trunk_h = rng.uniform(0.12, 0.3), rng.uniform(1.8, 3.5)
         self.soup.add_template("cylinder", (trunk_r, trunk_r, trunk_h + 0.3), 0.0, (xy[0], xy[1], z0),
                                LABELS["trunk"], rng.uniform(0.25, 0.4))
@@ -242,7 +254,7 @@ class _Placer:
         corners = np.array([[u * 2.3, v * 0.95] for u in (-1, 1) for v in (-1, 1)]) @ R.T + xy
         if not self._clear(corners, clearance):
             return False
-        z0 = float(self.terrain.height(xy[None])[0])
+        z0 = float(self.ground(xy[None])[0])
         for V, F in vehicle_parts(rng.uniform() < 0.15, rng):
             self.soup.add((V @ _rotz(yaw).T) + [xy[0], xy[1], z0], F, LABELS["car"], rng.uniform(0.2, 0.8))
         self.n += 1
@@ -262,8 +274,11 @@ def vehicle_parts(van: bool, rng: np.random.Generator) -> list[tuple[np.ndarray,
 
 
 def build_static_world(scene: SceneSpec, path: ArcPath, s_range: tuple[float, float], bounds, corridor: cKDTree,
-                       terrain: Terrain, rng: np.random.Generator) -> StaticWorld:
-    """Ground mesh over ``bounds`` plus the scene type's structures along ``s_range`` of the path."""
+                       terrain: Terrain, rng: np.random.Generator, snowy: bool = False) -> StaticWorld:
+    """Ground mesh over ``bounds`` plus the scene type's structures along ``s_range`` of the path.
+
+    ``snowy``: the banks beside an open road are ploughed snow (bright) rather than earth berms.
+    """
     soup = MeshSoup()
 
     def road_dist(xy):
@@ -271,6 +286,16 @@ def build_static_world(scene: SceneSpec, path: ArcPath, s_range: tuple[float, fl
 
     # Ground: road, sidewalk and terrain triangles with their own reflectance (905 nm).
     V, F, dist = terrain.mesh(bounds, scene.ground_spacing_m, road_dist, rng)
+    drop = None
+    if scene.scene_type == "open":  # a ditch behind the road edge (shoulder, then a drainage ditch)
+        depth, centre, half = rng.uniform(0.4, 0.9), rng.uniform(10.0, 12.0), rng.uniform(1.8, 3.0)
+
+        def drop(xy):
+            u = (road_dist(np.asarray(xy)[:, :2]) - centre) / half
+            return depth * np.where(np.abs(u) < 1.0, 0.5 * (1.0 + np.cos(np.pi * u)), 0.0)
+
+        V = V.copy()
+        V[:, 2] -= drop(V)
     has_sidewalk = scene.scene_type != "open"
     label = np.where(dist < LANE_HALF_WIDTH, LABELS["road"],
                      np.where(has_sidewalk & (dist < 9.0), LABELS["sidewalk"], LABELS["terrain"])).astype(np.uint32)
@@ -283,9 +308,10 @@ def build_static_world(scene: SceneSpec, path: ArcPath, s_range: tuple[float, fl
     soup.albedo.append(albedo)
     soup.n_vertices = len(V)
 
-    place = _Placer(path, corridor, terrain, soup, bounds)
+    place = _Placer(path, corridor, terrain, soup, bounds, drop)
     s0, s1 = s_range
     dens = scene.density
+    utility_side = float(rng.choice([-1.0, 1.0]))
     for side in (-1.0, 1.0):
         if scene.scene_type == "urban":
             s = s0 + rng.uniform(0, 10)
@@ -326,20 +352,99 @@ def build_static_world(scene: SceneSpec, path: ArcPath, s_range: tuple[float, fl
                 place.pole(s, side * 8.6, rng.uniform(0.1, 0.16), rng.uniform(5.0, 8.0), rng.uniform(0.3, 0.5), 8.0)
             for s in _along(rng, s0, s1, (6.0, 12.0), min(1.0, 0.25 * dens)):
                 place.parked_car(s, side * PARKING_LATERAL, rng, 5.6)
-        else:  # open: few structures -- hard for registration
-            for s in _along(rng, s0, s1, (40.0, 80.0), min(1.0, 0.5 * dens)):
-                place.pole(s, side * 7.0, rng.uniform(0.08, 0.15), rng.uniform(1.2, 6.0), rng.uniform(0.3, 0.6), 6.5)
-            for s in _along(rng, s0, s1, (15.0, 40.0), min(1.0, 0.25 * dens)):
-                place.tree(s, side * rng.uniform(8.0, 30.0), rng, 7.5)
-            for s in _along(rng, s0, s1, (60.0, 150.0), min(1.0, 0.3 * dens)):
-                place.box(s, side * rng.uniform(20.0, 60.0), (rng.uniform(10, 30), rng.uniform(8, 20), rng.uniform(4, 10)),
-                          LABELS["building"], rng.uniform(0.25, 0.6), clearance=15.0, yaw_jitter=0.5, rng=rng)
-            for s in _along(rng, s0, s1, (50.0, 120.0), min(1.0, 0.3 * dens)):  # guard rail, 10 m pieces
-                for k in range(int(rng.integers(3, 9))):
-                    place.box(s + 10.0 * k + 5.0, side * 6.3, (10.0, 0.3, 0.75), LABELS["fence"], 0.5, clearance=6.0,
-                              sink=0.1)
+        else:  # open road: sparse, but real open roads have edges, banks, posts and field boundaries
+            _open_side(place, rng, s0, s1, side, dens, snowy, utility=(side == utility_side))
     V, F, L, A = soup.arrays()
     return StaticWorld(V, F, L, A, place.n)
+
+
+def _open_side(place: _Placer, rng: np.random.Generator, s0: float, s1: float, side: float, dens: float,
+               snowy: bool, utility: bool) -> None:
+    """One side of an open road: guard rails on posts, snow banks or earth berms with gaps, delineator
+    posts, utility poles, signs, fences on posts, tree clusters, hedgerows and now and then a farm.
+
+    The banks vary in height and offset along the road and stop at driveways and junctions, and
+    hedgerows, signs and field fences run across the road too, so that a scan constrains motion
+    along the road and not only across it (a bare open road is degenerate for registration)."""
+    p = lambda base: min(1.0, base * dens)  # noqa: E731
+    # Guard rails: 40-120 m runs, a 0.3 m beam at 0.45-0.8 m on posts every 2 m.
+    rails: list[tuple[float, float]] = []
+    for s in _along(rng, s0, s1, (80.0, 200.0), p(0.45)):
+        n = int(rng.integers(4, 13))
+        for k in range(n):
+            place.box(s + 10.0 * k + 5.0, side * 6.3, (10.0, 0.12, 0.32), LABELS["fence"], 0.55, clearance=6.0, lift=0.45)
+        for k in range(5 * n + 1):
+            place.pole(s + 2.0 * k, side * 6.45, 0.06, 0.8, 0.4, 6.0)
+        rails.append((s - 3.0, s + 10.0 * n + 3.0))
+    # Banks (ploughed snow, or earth berms on a clear day): 2-6 m pieces whose height and offset
+    # wander along the road; gaps of 5-15 m every 25-90 m (driveways, field entrances, junctions).
+    lat0, h0 = rng.uniform(6.2, 7.2), rng.uniform(0.5, 1.2)
+    albedo_lo, albedo_hi = (0.6, 0.85) if snowy else (0.22, 0.38)
+    s, next_gap = s0, s0 + rng.uniform(25.0, 90.0)
+    while s < s1:
+        if s >= next_gap:
+            s += rng.uniform(5.0, 15.0)
+            next_gap = s + rng.uniform(25.0, 90.0)
+            continue
+        L = rng.uniform(2.0, 6.0)
+        if not any(a <= s + L / 2 <= b for a, b in rails):
+            lat = lat0 + 0.6 * np.sin(s / 37.0 + side) + rng.uniform(-0.3, 0.3)
+            h = max(0.25, h0 * rng.uniform(0.4, 1.6))
+            place.box(s + L / 2, side * lat, (L, rng.uniform(0.8, 2.2), h), LABELS["terrain"],
+                      rng.uniform(albedo_lo, albedo_hi), clearance=lat - 0.3, sink=0.3)
+        s += L
+    # Delineator posts (reflector posts at the edge): every 20-50 m, 1.0-1.2 m.
+    for s in _along(rng, s0, s1, (20.0, 50.0), 0.9):
+        place.pole(s, side * 5.9, 0.07, rng.uniform(1.0, 1.2), 0.8, 5.6)
+    # Utility poles with a cross-arm every 30-60 m on one side; street-light-like posts elsewhere.
+    if utility:
+        lat = rng.uniform(12.5, 15.0)
+        for s in _along(rng, s0, s1, (30.0, 60.0), 0.95):
+            h = rng.uniform(8.0, 11.0)
+            if place.pole(s, side * lat, rng.uniform(0.12, 0.16), h, rng.uniform(0.3, 0.5), 12.0):
+                place.box(s, side * (lat - 1.0), (0.15, 2.0, 0.15), LABELS["pole"], 0.4, clearance=10.0,
+                          lift=h - 0.6)
+    else:
+        for s in _along(rng, s0, s1, (60.0, 120.0), p(0.5)):
+            place.pole(s, side * 8.0, rng.uniform(0.08, 0.15), rng.uniform(2.0, 6.0), rng.uniform(0.3, 0.6), 7.5)
+    # Signs: a post and a plate facing the traffic, every 60-200 m.
+    for s in _along(rng, s0, s1, (60.0, 200.0), p(0.6)):
+        lat = rng.uniform(7.0, 8.5)
+        if place.pole(s, side * lat, 0.05, 2.6, 0.4, 6.5):
+            w = rng.uniform(0.6, 1.2)
+            place.box(s, side * (lat - w / 2), (0.05, w, rng.uniform(0.5, 1.0)), LABELS["pole"], 0.8, clearance=6.5,
+                      lift=1.8)
+    # Field fences on posts: 30-120 m runs 14-22 m out, posts every 3-4 m, one rail; some turn away.
+    for s in _along(rng, s0, s1, (60.0, 160.0), p(0.5)):
+        lat, n = rng.uniform(14.0, 22.0), int(rng.integers(10, 35))
+        step = rng.uniform(3.0, 4.0)
+        for k in range(n):
+            place.pole(s + step * k, side * lat, 0.07, 1.3, 0.35, 12.0)
+        place.box(s + step * (n - 1) / 2, side * lat, (step * (n - 1), 0.05, 0.12), LABELS["fence"], 0.4,
+                  clearance=12.0, lift=1.0)
+        if rng.uniform() < 0.5:  # field boundary running away from the road
+            for k in range(1, int(rng.integers(5, 12))):
+                place.pole(s, side * (lat + step * k), 0.07, 1.3, 0.35, 12.0)
+    # Tree clusters (3-8 trees) and hedgerows along or across the road.
+    for s in _along(rng, s0, s1, (30.0, 90.0), p(0.6)):
+        lat = rng.uniform(12.0, 35.0)
+        for _ in range(int(rng.integers(3, 9))):
+            place.tree(s + rng.uniform(-8.0, 8.0), side * (lat + rng.uniform(-4.0, 4.0)), rng, 10.0)
+    for s in _along(rng, s0, s1, (70.0, 180.0), p(0.5)):
+        if rng.uniform() < 0.5:  # along the road
+            place.box(s + 15.0, side * rng.uniform(16.0, 28.0), (rng.uniform(15.0, 50.0), rng.uniform(1.5, 3.0),
+                      rng.uniform(1.5, 3.5)), LABELS["vegetation"], rng.uniform(0.45, 0.65), clearance=14.0, sink=0.3)
+        else:  # across, a field boundary
+            place.box(s, side * rng.uniform(14.0, 20.0), (rng.uniform(1.5, 3.0), rng.uniform(15.0, 40.0),
+                      rng.uniform(1.5, 3.5)), LABELS["vegetation"], rng.uniform(0.45, 0.65), clearance=12.0, sink=0.3)
+    # Now and then a farm: a barn and a shed.
+    for s in _along(rng, s0, s1, (80.0, 200.0), p(0.4)):
+        lat = rng.uniform(22.0, 50.0)
+        place.box(s, side * lat, (rng.uniform(12, 30), rng.uniform(8, 20), rng.uniform(4, 10)), LABELS["building"],
+                  rng.uniform(0.25, 0.6), clearance=15.0, yaw_jitter=0.4, rng=rng)
+        place.box(s + rng.uniform(15.0, 30.0), side * (lat + rng.uniform(-5.0, 10.0)),
+                  (rng.uniform(5, 10), rng.uniform(4, 8), rng.uniform(2.5, 4.5)), LABELS["building"],
+                  rng.uniform(0.25, 0.6), clearance=15.0, yaw_jitter=0.4, rng=rng)
 
 
 # ---------------------------------------------------------------------------------------------

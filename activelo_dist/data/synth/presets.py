@@ -276,36 +276,55 @@ def _snowy_spec(index: int, sid: str, seed: int, sensor: SensorSpec, n_scans: in
     )
 
 
+SNOWY_1_MAX_RATE = 2.5  # mm/h: snowy_1 is light snow (below), snowy_2 heavy (at or above)
+_MAX_DRAWS = 10_000
+
+
 def _test_spec(index: int, sid: str, group: str, seed: int, sensor: SensorSpec, n_scans: int,
                rng: np.random.Generator, preset: str, min_length_m: float) -> SequenceSpec:
-    """Test sequences: ~0.8-1.2 m/frame, no long stops, long enough for 100 m KITTI segments."""
+    """A test sequence drawn from the pool's world, conditioned on its group.
+
+    ``snowy_1`` / ``snowy_2``: the pool's snowy distribution (latent difficulty, then scene,
+    weather, traffic and driving style exactly as ``_snowy_spec``), rejection-sampled until the
+    snow rate falls below / at or above ``SNOWY_1_MAX_RATE``. ``dynamic``: clear weather, heavy
+    traffic, scene type drawn like the pool's clear part (the KITTI replays' scene types).
+    Every test drive has no stops and is long enough for 100 m KITTI segments: the cruise speed
+    is floored so that ``n_scans`` frames cover ``min_length_m`` (procedural_track still retries
+    a bounded number of times, each faster).
+    """
     if group == "dynamic":
-        weather = WeatherSpec(kind="clear")
-        scene_type: SceneType = "urban" if rng.uniform() < 0.6 else "suburban"
-        traffic = TrafficSpec(n_vehicles=int(rng.integers(18, 26)), n_pedestrians=int(rng.integers(8, 14)))
-        domain, d = "general", 0.5
-    elif group == "snowy_1":
-        rate = rng.uniform(0.8, 2.0)
-        weather = WeatherSpec(kind="snow", snow_rate_mm_h=float(round(rate, 3)))
-        scene_type = ("urban", "suburban", "suburban", "open")[int(rng.integers(0, 4))]
-        traffic = TrafficSpec(n_vehicles=int(rng.integers(2, 8)), n_pedestrians=int(rng.integers(0, 4)) if scene_type != "open" else 0)
-        domain, d = "snowy", 0.3
-    elif group == "snowy_2":
-        rate = rng.uniform(2.5, 6.0)
-        weather = WeatherSpec(kind="snow", snow_rate_mm_h=float(round(rate, 3)))
-        scene_type = ("urban", "suburban", "open", "open")[int(rng.integers(0, 4))]
-        traffic = TrafficSpec(n_vehicles=int(rng.integers(2, 10)), n_pedestrians=int(rng.integers(0, 4)) if scene_type != "open" else 0)
-        domain, d = "snowy", 0.7
+        scene_types = list(KITTI_SCENES.values())
+        scene_type: SceneType = scene_types[int(rng.integers(0, len(scene_types)))]
+        if scene_type == "open":
+            traffic = TrafficSpec(n_vehicles=int(rng.integers(20, 32)), n_pedestrians=0)
+        else:
+            traffic = TrafficSpec(n_vehicles=int(rng.integers(18, 26)), n_pedestrians=int(rng.integers(8, 14)))
+        highway = scene_type == "open" and rng.uniform() < 0.5
+        style = "highway" if highway else ("city" if scene_type == "urban" else "suburban")
+        cruise = rng.uniform(18.0, 28.0) if highway else rng.uniform(8.0, 12.0)
+        base = SequenceSpec(
+            sequence_id=sid, index=index, seed=0, domain="general", difficulty=0.5, preset=preset, sensor=sensor,
+            weather=WeatherSpec(kind="clear"), scene=_scene(rng, scene_type), traffic=traffic,
+            trajectory=TrajectorySpec(source="procedural", style=style, cruise_speed_mps=float(cruise),
+                                      max_turn_deg=float(rng.uniform(45, 95))),
+        )
+    elif group in ("snowy_1", "snowy_2"):
+        for _ in range(_MAX_DRAWS):
+            d = float(_difficulties(rng, 1)[0])
+            base = _snowy_spec(index, sid, seed, sensor, n_scans, rng, preset, d)
+            if (base.weather.rate < SNOWY_1_MAX_RATE) == (group == "snowy_1"):
+                break
+        else:  # pragma: no cover - P(rate >= 2.5) under the pool's distribution is ~0.1
+            raise ConfigError(f"test group {group}: no draw of the pool's snowy distribution fell in the group")
     else:  # pragma: no cover - programming error
         raise ConfigError(f"unknown test group {group!r}")
-    style = "city" if scene_type == "urban" else "suburban"
-    return SequenceSpec(
-        sequence_id=sid, index=index, seed=sequence_seed(seed, index), split="test", group=group, domain=domain,
-        difficulty=d, preset=preset, sensor=sensor, weather=weather, scene=_scene(rng, scene_type), traffic=traffic,
-        trajectory=TrajectorySpec(source="procedural", n_scans=n_scans, style=style,
-                                  cruise_speed_mps=float(rng.uniform(9.5, 11.5)), stop_prob=0.0,
-                                  max_turn_deg=float(rng.uniform(45, 95)), min_length_m=min_length_m),
-    )
+    # Mean speed of a stop-free drive is ~0.9 x cruise: floor the cruise so n_scans frames cover the length.
+    floor = 1.2 * min_length_m * sensor.rate_hz / max(n_scans - 1, 1)
+    trajectory = base.trajectory.model_copy(update={
+        "n_scans": n_scans, "stop_prob": 0.0, "min_length_m": min_length_m,
+        "cruise_speed_mps": float(max(base.trajectory.cruise_speed_mps, floor))})
+    return base.model_copy(update={"sequence_id": sid, "index": index, "seed": sequence_seed(seed, index),
+                                   "split": "test", "group": group, "trajectory": trajectory})
 
 
 def _difficulties(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -376,8 +395,8 @@ def preset_quickstart(seed: int = 0, kitti_poses: str | Path | None = None) -> l
 def preset_benchmark(seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:
     """The paper's protocol: 69 pool (11 KITTI 00-10 clear + 58 snowy) and 19 test (2/9/8)."""
     return _build_pool("benchmark", seed, kitti_poses, sensor=BENCH32, kitti_seqs=KITTI_SEQUENCES, n_snowy=58,
-                       n_pool_scans=36, tests={"dynamic": 2, "snowy_1": 9, "snowy_2": 8}, n_test_scans=140,
-                       min_test_length_m=115.0)
+                       n_pool_scans=36, tests={"dynamic": 2, "snowy_1": 9, "snowy_2": 8}, n_test_scans=110,
+                       min_test_length_m=105.0)
 
 
 def preset_tiny(seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:

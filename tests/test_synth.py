@@ -86,7 +86,7 @@ def tree_hash(root: Path) -> str:
 # ---------------------------------------------------------------------------------------------
 # geometry agrees with the poses
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("scene", ["urban", "suburban"])
+@pytest.mark.parametrize("scene", ["urban", "suburban", "open"])
 def test_icp_between_written_clear_scans_recovers_written_relative_poses(tmp_path, scene):
     spec = make_spec(scene=scene, n_scans=5)
     row = generate_sequence(spec, tmp_path, nthreads=1)
@@ -292,7 +292,10 @@ def test_benchmark_preset_mirrors_the_paper_protocol(kitti_root):
     groups = {g: [s for s in test if s.group == g] for g in ("dynamic", "snowy_1", "snowy_2")}
     assert [len(v) for v in groups.values()] == [2, 9, 8]
     assert all(s.weather.kind == "clear" and s.traffic.n_dynamic >= 20 for s in groups["dynamic"])
-    assert max(s.weather.rate for s in groups["snowy_1"]) < min(s.weather.rate for s in groups["snowy_2"])
+    assert max(s.weather.rate for s in groups["snowy_1"]) < 2.5 <= min(s.weather.rate for s in groups["snowy_2"])
+    # Test drives: no stops, 110 scans, long enough for 100 m segments (cruise floored for it).
+    assert all(s.trajectory.stop_prob == 0 and s.trajectory.n_scans == 110 and s.trajectory.min_length_m == 105
+               and s.trajectory.cruise_speed_mps >= 1.2 * 105 * 10 / 109 - 1e-9 for s in test)
     ids = [s.sequence_id for s in specs]
     assert len(set(ids)) == len(ids) and len({s.seed for s in specs}) == len(specs)
     # Heavy-tailed difficulty: most snowy sequences easy, a few hard; hard ones snow harder.

@@ -366,6 +366,9 @@ def _open_side(place: _Placer, rng: np.random.Generator, s0: float, s1: float, s
     The banks vary in height and offset along the road and stop at driveways and junctions, and
     hedgerows, signs and field fences run across the road too, so that a scan constrains motion
     along the road and not only across it (a bare open road is degenerate for registration)."""
+    # A sparse (hard) sequence thins these only half as much as its density says: a road edge
+    # without posts, banks or boundaries is not a harder road but a degenerate one.
+    dens = dens if dens >= 1.0 else 0.5 * (1.0 + dens)
     p = lambda base: min(1.0, base * dens)  # noqa: E731
     # Guard rails: 40-120 m runs, a 0.3 m beam at 0.45-0.8 m on posts every 2 m.
     rails: list[tuple[float, float]] = []

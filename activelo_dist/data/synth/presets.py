@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from activelo_dist.errors import ConfigError, DataError
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 
 SceneType = Literal["urban", "suburban", "open"]
 

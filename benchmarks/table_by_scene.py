@@ -2,7 +2,8 @@
 
 Rows per method: t_rel / r_rel per test group and Avg (as the JSON has them), then the same split
 by scene type (urban / suburban / open, from the catalog's ``scene`` column; segment-weighted means
-of the sequences), and per sequence the best classical method.
+of the sequences), and per sequence the best method, with the share of sequences whose best
+t_rel is above 10 % (overall and per group).
 
     python benchmarks/table_by_scene.py --catalog POOL/catalog.parquet RES1.json RES2.json ...
 
@@ -32,7 +33,9 @@ def main() -> None:
     args = ap.parse_args()
     import pyarrow.parquet as pq
 
-    scene = {r["sequence_id"]: r["scene"] for r in pq.read_table(args.catalog, columns=["sequence_id", "scene"]).to_pylist()}
+    cat = pq.read_table(args.catalog, columns=["sequence_id", "scene", "snow_rate"]).to_pylist()
+    scene = {r["sequence_id"]: r["scene"] for r in cat}
+    rate = {r["sequence_id"]: r["snow_rate"] or 0.0 for r in cat}
     res = [json.loads(Path(p).read_text()) for p in args.results]
     groups = list(res[0]["groups"])
     cells: dict = {}
@@ -60,14 +63,23 @@ def main() -> None:
         print(f"| {r['method']} | " + " | ".join(vals) + " |")
     print()
     ids = list(res[0]["sequences"])
-    print("| sequence | group | scene | " + " | ".join(r["method"] for r in res) + " |")
-    print("|---|---|---|" + "---|" * len(res))
+    print("| sequence | group | scene | snow (mm/h) | " + " | ".join(r["method"] for r in res) + " |")
+    print("|---|---|---|---|" + "---|" * len(res))
+    best_by_group: dict[str, list[float]] = {}
     for sid in ids:
         s0 = res[0]["sequences"][sid]
         vals = [r["sequences"].get(sid, {}).get("t_rel", float("nan")) for r in res]
+        vals = [float("nan") if v is None else v for v in vals]
         best = int(np.nanargmin(vals))
-        print(f"| {sid} | {s0['group']} | {scene[sid]} | " + " | ".join(
-            (f"**{v:.1f}**" if i == best else f"{v:.1f}") for i, v in enumerate(vals)) + " |")
+        best_by_group.setdefault(s0["group"], []).append(vals[best])
+        print(f"| {sid} | {s0['group']} | {scene[sid]} | {rate[sid]:.2f} | " + " | ".join(
+            (f"**{v:.2f}**" if i == best else f"{v:.2f}") for i, v in enumerate(vals)) + " |")
+    everything = [v for vs in best_by_group.values() for v in vs]
+    cells["best_above_10pct"] = {g: f"{sum(v > 10 for v in vs)}/{len(vs)}" for g, vs in best_by_group.items()}
+    cells["best_above_10pct"]["all"] = f"{sum(v > 10 for v in everything)}/{len(everything)}"
+    cells["best_median"] = {g: float(np.median(vs)) for g, vs in best_by_group.items()}
+    print()
+    print("best t_rel above 10 %: " + ", ".join(f"{g} {v}" for g, v in cells["best_above_10pct"].items()))
     print(json.dumps(cells))
 
 

@@ -125,6 +125,9 @@ class ModelConfig(Section):
     # Weight-shared dense refinement iterations at the finest level (0 = off), their gate (m).
     dense_iterations: int = Field(8, ge=0)
     dense_max_corr_m: float = Field(1.0, gt=0)
+    # Inference stops a pair's dense iterations once its update is below these (training runs all).
+    dense_tol_m: float = Field(1e-4, ge=0)
+    dense_tol_rad: float = Field(1e-5, ge=0)
     # Starting pose of each pair at inference: the previous pair's predicted motion, or identity.
     init: Literal["constant_velocity", "identity"] = "constant_velocity"
     damping: float = Field(1e-6, ge=0)  # Marquardt damping of the 6x6 solve (relative to each diagonal entry)

@@ -19,7 +19,8 @@ app = typer.Typer(
 data_app = typer.Typer(help="Pool data: catalog, inspect, synthesise, preview.", no_args_is_help=True)
 app.add_typer(data_app, name="data")
 
-# Each module defines register(app, data_app). Missing modules (work in progress) are skipped.
+# Each module defines register(app, data_app). A module that fails to import is an error: a
+# command silently missing from `activelo --help` is worse than a traceback.
 _COMMAND_MODULES = [
     "activelo_dist.cli.data",
     "activelo_dist.cli.synth",
@@ -30,13 +31,7 @@ _COMMAND_MODULES = [
 ]
 
 for _name in _COMMAND_MODULES:
-    try:
-        _mod = importlib.import_module(_name)
-    except ModuleNotFoundError as _exc:
-        if _exc.name != _name:
-            raise
-        continue
-    _mod.register(app, data_app)
+    importlib.import_module(_name).register(app, data_app)
 
 
 def _oserror_line(exc: OSError) -> str:

@@ -1,7 +1,8 @@
 """Pool catalog: ``catalog.parquet``, one row per sequence.
 
-Columns (DESIGN.md): sequence_id, root, domain, weather, snow_rate, n_dynamic, n_frames,
-n_scans, length_m, split (pool|test), group. Extra columns are allowed and kept.
+Columns (the data contract; docs/synth.md "On disk" lists the extra ones of synthetic pools):
+sequence_id, root, domain, weather, snow_rate, n_dynamic, n_frames, n_scans, length_m, split
+(pool|test), group. Extra columns are allowed and kept.
 
 A catalog is either one parquet file or a folder of parquet shards (``part-00000.parquet``, …,
 one per shard as a cluster job writes them); ``read_catalog`` accepts both and every command

@@ -58,13 +58,10 @@ def run_job(main: Callable[[list[str] | None], dict], argv: list[str] | None = N
 
 def unselected_pool_ids(catalog_path: str, state_path: str | None) -> list[str]:
     """Pool sequences of the catalog minus those a run state (``state.json``) already selected."""
-    import pyarrow.compute as pc
-
-    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.data.catalog import Catalog
     from activelo_dist.errors import DataError
 
-    catalog = read_catalog(catalog_path)
-    ids = catalog.filter(pc.equal(catalog.column("split"), "pool")).column("sequence_id").to_pylist()
+    ids = Catalog.read(catalog_path).pool().ids()
     if not state_path:
         return ids
     try:

@@ -66,3 +66,26 @@ def test_catalog_of_written_pool(tmp_path):
     assert set(t.column("split").to_pylist()) == {"test"}
     with pytest.raises(DataError, match="not a KITTI odometry root"):
         build_catalog(tmp_path / "sequences")
+
+
+def test_catalog_type_answers_splits_domains_and_ids(tmp_path):
+    from activelo_dist.data.catalog import Catalog, write_catalog_shards
+
+    base = dict(root="/r", n_frames=3, n_scans=3, length_m=2.0)
+    rows = [dict(sequence_id="k0", domain="general", **base), dict(sequence_id="s0", domain="snowy", **base),
+            dict(sequence_id="s1", domain="snowy", **base), dict(sequence_id="t0", split="test", group="snowy_1", **base)]
+    folder = tmp_path / "shards"
+    write_catalog_shards(make_catalog(rows), folder, rows_per_shard=2)
+    cat = Catalog.read(folder)  # a folder of shards reads like one file
+    assert len(cat) == 4
+    assert cat.pool_ids().to_pylist() == ["k0", "s0", "s1"]
+    assert cat.pool().domain("snowy").ids() == ["s0", "s1"]
+    assert cat.count("pool") == 3 and cat.count("pool", "general") == 1
+    assert cat.has_split("test") and not cat.has_split("val")
+    assert [r["group"] for r in cat.split("test").rows()] == ["snowy_1"]
+    assert len(cat.split("val")) == 0
+    with pytest.raises(DataError, match=r"shards: no sequences with split == 'val'"):
+        cat.split("val", required=True)
+    # an in-memory table is validated like a file
+    with pytest.raises(DataError, match="missing catalog columns"):
+        Catalog(pa.table({"sequence_id": ["a"]}), "mine")

@@ -27,9 +27,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         import hashlib
         import json
 
-        import pyarrow.compute as pc
-
-        from activelo_dist.data.catalog import read_catalog
+        from activelo_dist.data.catalog import Catalog
         from activelo_dist.errors import ConfigError
         from activelo_dist.model.infer import read_checkpoint
         from activelo_dist.pipeline.train import train_model
@@ -39,8 +37,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         if sequences.strip():
             ids = [s.strip() for s in sequences.split(",") if s.strip()]
         else:
-            table = read_catalog(catalog_path)
-            ids = table.filter(pc.equal(table.column("split"), "pool")).column("sequence_id").to_pylist()
+            ids = Catalog.read(catalog_path).pool().ids()
         if not ids:
             raise ConfigError(f"{catalog_path}: no sequences to train on (--sequences empty and no pool rows)")
         if epochs < 1:

@@ -172,6 +172,63 @@ def read_catalog(path: str | Path) -> pa.Table:
     return validate_catalog(table, str(path))
 
 
+class Catalog:
+    """A validated catalog table with the questions every command asks of it.
+
+    ``Catalog.read(path)`` reads a file or a folder of shards (``read_catalog``); ``Catalog(table)``
+    validates an in-memory table. Columnar throughout: ``pool_ids()`` is an arrow array, so a pool
+    of a million sequences never becomes a million Python strings unless a caller asks
+    (``ids()``, ``rows()``).
+    """
+
+    def __init__(self, table: pa.Table, source: str = "catalog", *, validated: bool = False):
+        self.table = table if validated else validate_catalog(table, source)
+        self.source = source
+
+    @classmethod
+    def read(cls, path: str | Path) -> Catalog:
+        return cls(read_catalog(path), str(path), validated=True)
+
+    def __len__(self) -> int:
+        return self.table.num_rows
+
+    def _where(self, mask, what: str) -> Catalog:
+        return Catalog(self.table.filter(mask), f"{self.source} ({what})", validated=True)
+
+    def split(self, name: str, *, required: bool = False) -> Catalog:
+        """Rows with ``split == name``; ``required``: a DataError naming the file when there are none."""
+        out = self._where(pc.equal(self.table.column("split"), name), f"split {name}")
+        if required and len(out) == 0:
+            raise DataError(f"{self.source}: no sequences with split == {name!r}")
+        return out
+
+    def pool(self) -> Catalog:
+        return self.split("pool")
+
+    def domain(self, name: str) -> Catalog:
+        return self._where(pc.equal(self.table.column("domain"), name), f"domain {name}")
+
+    def id_array(self) -> pa.Array:
+        return self.table.column("sequence_id").combine_chunks()
+
+    def pool_ids(self) -> pa.Array:
+        """Ids of the pool sequences, in catalog order (an arrow array)."""
+        return self.pool().id_array()
+
+    def ids(self) -> list[str]:
+        return self.table.column("sequence_id").to_pylist()
+
+    def rows(self) -> list[dict]:
+        return self.table.to_pylist()
+
+    def has_split(self, name: str) -> bool:
+        return bool(pc.any(pc.equal(self.table.column("split"), name)).as_py())
+
+    def count(self, split: str, domain: str | None = None) -> int:
+        c = self.split(split)
+        return len(c if domain is None else c.domain(domain))
+
+
 def sequence_row_from_disk(root: str | Path, sequence_id: str, point_columns: int = 4, **meta) -> dict:
     """A catalog row computed from the files: pose and scan counts and trajectory length."""
     seq = KittiSequence(root, sequence_id, point_columns)

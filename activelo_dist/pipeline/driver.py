@@ -30,7 +30,7 @@ import pyarrow.compute as pc
 
 from activelo_dist.config import Config, config_to_dict, write_config
 from activelo_dist.core.ais import cost_full, cost_remain, cost_train
-from activelo_dist.data.catalog import read_catalog
+from activelo_dist.data.catalog import Catalog, read_catalog
 from activelo_dist.errors import ConfigError
 from activelo_dist.pipeline.progress import PROGRESS_FILE, ProgressWriter
 from activelo_dist.pipeline.strategies import get_strategy
@@ -96,12 +96,11 @@ class ActiveLoop:
         self.seed = int(seed)
         self.run_dir = Path(run_dir)
         self.state_path = self.run_dir / "state.json"
-        catalog = read_catalog(self.catalog_path)
-        self.pool = catalog.filter(pc.equal(catalog.column("split"), "pool"))
+        catalog = Catalog.read(self.catalog_path)
         # columnar: no Python string per pool sequence is kept on the driver
-        self.pool_ids = self.pool.column("sequence_id").combine_chunks()
+        self.pool_ids = catalog.pool_ids()
         self.n_pool = len(self.pool_ids)
-        self.has_test = bool(pc.any(pc.equal(catalog.column("split"), cfg.evaluation.split)).as_py())
+        self.has_test = catalog.has_split(cfg.evaluation.split)
         if self.n_pool == 0:
             raise ConfigError(f"{self.catalog_path}: no sequence with split 'pool' to select from")
         self.state = load_state(self.state_path) or RunState(strategy, self.seed, self.run_dir.name)
@@ -482,10 +481,8 @@ def prepare_catalog(cfg: Config, catalog_path: Path) -> Path:
 
 def check_budget(cfg: Config, catalog_path: Path) -> None:
     """Impossible budgets fail before any work starts, naming the key to change."""
-    table = read_catalog(catalog_path)
-    d = table.select(["split", "domain"]).to_pydict()
-    n_pool = sum(1 for s in d["split"] if s == "pool")
-    n_dom = sum(1 for s, m in zip(d["split"], d["domain"], strict=True) if s == "pool" and m == cfg.itss.domain)
+    catalog = Catalog.read(catalog_path)
+    n_pool, n_dom = catalog.count("pool"), catalog.count("pool", cfg.itss.domain)
     if cfg.itss.u > n_pool:
         raise ConfigError(f"itss.u = {cfg.itss.u} is larger than the pool ({n_pool} sequences in {catalog_path})")
     uses_itss = any(get_strategy(n).init_from_itss and not get_strategy(n).selects_all for n in cfg.strategy.names)

@@ -26,7 +26,6 @@ import numpy as np
 
 from activelo_dist.config import Config
 from activelo_dist.core.metrics import SequenceErrors, average_rows, sequence_errors, summarize
-from activelo_dist.data.catalog import read_catalog
 from activelo_dist.data.kitti import (
     KittiSequence,
     cam_to_lidar,
@@ -192,14 +191,10 @@ def evaluate_one(job: dict) -> dict:
 # ---------------------------------------------------------------------------------------------
 def catalog_rows(catalog_path: str | Path, split: str | None) -> list[dict]:
     """Catalog rows of ``split`` (all rows when None), as plain dicts."""
-    import pyarrow.compute as pc
+    from activelo_dist.data.catalog import Catalog
 
-    table = read_catalog(catalog_path)
-    if split:
-        table = table.filter(pc.equal(table.column("split"), split))
-        if table.num_rows == 0:
-            raise DataError(f"{catalog_path}: no sequences with split == {split!r}")
-    return table.to_pylist()
+    catalog = Catalog.read(catalog_path)
+    return (catalog.split(split, required=True) if split else catalog).rows()
 
 
 def _use_ray(cfg: Config, n: int) -> bool:

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from activelo_dist.core.selection import (
     Candidates,
@@ -138,8 +137,9 @@ def select_distributed(ds, u: int, n_intervals: int, lambdas, normalisation: str
 # ---------------------------------------------------------------------------------------------
 def pool_rows(catalog: pa.Table, domain: str, source: str) -> pa.Table:
     """Catalog rows of the ITSS pool: split == pool and domain == itss.domain."""
-    mask = pc.and_(pc.equal(catalog.column("split"), "pool"), pc.equal(catalog.column("domain"), domain))
-    pool = catalog.filter(mask)
+    from activelo_dist.data.catalog import Catalog
+
+    pool = Catalog(catalog, source, validated=True).pool().domain(domain).table
     if pool.num_rows == 0:
         have = sorted(set(zip(catalog.column("split").to_pylist(), catalog.column("domain").to_pylist(), strict=True)))
         raise SelectionError(

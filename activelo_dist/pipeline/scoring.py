@@ -29,7 +29,6 @@ import ray
 
 from activelo_dist.config import Config
 from activelo_dist.core.ais import sequence_score
-from activelo_dist.data.catalog import read_catalog
 from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
 
@@ -166,10 +165,11 @@ def score_pool(
     out_path: str | Path,
 ) -> pa.Table:
     """Job entry: score ``sequence_ids`` (default: every pool sequence) and write scores.parquet."""
-    catalog = read_catalog(catalog_path)
+    from activelo_dist.data.catalog import Catalog
+
+    catalog = Catalog.read(catalog_path)
     if not sequence_ids:
-        pool = catalog.filter(pc.equal(catalog.column("split"), "pool"))
-        sequence_ids = pool.column("sequence_id").to_pylist()
-    table = score_sequences(cfg, checkpoint, catalog, sequence_ids, round_idx, seed=cfg.train.seed)
+        sequence_ids = catalog.pool().ids()
+    table = score_sequences(cfg, checkpoint, catalog.table, sequence_ids, round_idx, seed=cfg.train.seed)
     write_scores(table, out_path)
     return table

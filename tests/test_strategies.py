@@ -55,3 +55,25 @@ def test_registry_rejects_unknown():
     assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "full"}
     with pytest.raises(ConfigError, match=r"unknown strategy 'greedy'.*activelo"):
         get_strategy("greedy")
+
+
+def test_activelo_is_the_combination_of_srl_and_pil_and_matches_eq17():
+    from activelo_dist.core.ais import sequence_score
+    from activelo_dist.pipeline.strategies import ActiveLO, Combine, PILOnly, SRLOnly
+
+    rng = np.random.default_rng(5)
+    table = {"sequence_id": np.array([f"s{i}" for i in range(50)], dtype=object),
+             "srl": rng.gamma(2.0, 0.1, 50), "pil": rng.gamma(0.5, 1.0, 50)}
+    table["srl"][3] = np.nan
+    for normalise, normalise_pil in ((True, None), (True, False), (False, None)):
+        a = ActiveLO(0.7, 1.3, normalise, normalise_pil)
+        assert [type(p) for p in a.parts] == [SRLOnly, PILOnly]
+        want = sequence_score(table["srl"], table["pil"], 0.7, 1.3, normalise, normalise_pil)
+        np.testing.assert_allclose(a.compute_score(table, None), want, equal_nan=True)
+    # any strategies combine; scoring needs follow the parts
+    c = Combine([SRLOnly(), get_strategy("random")], [1.0, 0.0])
+    assert c.needs_scores
+    assert c.select(list(table["sequence_id"]), table, 3, np.random.default_rng(0)) == \
+        SRLOnly().select(list(table["sequence_id"]), table, 3, None)
+    with pytest.raises(ValueError, match="one weight"):
+        Combine([SRLOnly()], [1.0, 2.0])

@@ -150,6 +150,12 @@ def sequence_score(
     return srl_weight * srl + pil_weight * pil
 
 
+def median_normalise(x: np.ndarray) -> np.ndarray:
+    """``x`` divided by the median of its finite values (1 where that median is not positive)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x / _positive_median(x) if len(x) else x
+
+
 def _positive_median(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     m = float(np.median(x)) if len(x) else 1.0

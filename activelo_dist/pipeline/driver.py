@@ -192,10 +192,7 @@ class ActiveLoop:
         from activelo_dist.pipeline.train import train_model
 
         cfg, st = self.cfg, self.state
-        if self.strategy.selects_all:
-            epochs = cfg.strategy.epochs_full
-        else:
-            epochs = cfg.strategy.epochs_init if r == 0 else cfg.strategy.epochs_round
+        epochs = self.epochs(r)
         ids = st.selected_ids()
         key = self._training_key(r, epochs)
         shared = cfg.root_path() / "shared_training" / f"{key}.json"
@@ -232,12 +229,18 @@ class ActiveLoop:
                                       "n_selected": len(ids), "wall_train_s": wall, **self._cost_metrics(r)})
         self._mark(f"train:{r}")
 
+    def epochs(self, r: int) -> int:
+        """The schedule: epochs trained in round r (the full pool's run has only round 0)."""
+        sc = self.cfg.strategy
+        if self.strategy.selects_all:
+            return sc.epochs_full
+        return sc.epochs_init if r == 0 else sc.epochs_round
+
     def _training_key(self, r: int, epochs: int) -> str:
         """Identifies a training result: the selection history and schedule up to round r."""
         st, cfg = self.state, self.cfg
         history = [sorted(s["sequence_id"] for s in st.selected if s["round"] <= k) for k in range(r + 1)]
-        sched = [cfg.strategy.epochs_full if self.strategy.selects_all else
-                 (cfg.strategy.epochs_init if k == 0 else cfg.strategy.epochs_round) for k in range(r + 1)]
+        sched = [self.epochs(k) for k in range(r + 1)]
         blob = json.dumps({"h": history, "e": sched, "seed": self.train_cfg.train.seed, "full": self.strategy.selects_all,
                            "model": config_to_dict(cfg)["model"], "train": config_to_dict(cfg)["train"],
                            "pre": config_to_dict(cfg)["preprocessing"], "cat": str(self.catalog_path)},
@@ -345,8 +348,7 @@ class ActiveLoop:
             ids = remaining
             cols = {"sequence_id": ids}
         # columnar ranking: the pool's ids stay an arrow array; only the h chosen become Python
-        scores_all = self.strategy.compute_score(cols, self._rng("select", r)) if len(ids) else np.zeros(0)
-        top = self.strategy.rank_order(ids, scores_all)[: max(h, 0)]
+        top, scores_all = self.strategy.select_top(ids, cols, h, self._rng("select", r))
         chosen = ids.take(pa.array(top, pa.int64())).to_pylist()
         new = [{"sequence_id": s, "round": r + 1, "reason": f"{self.strategy.name} top-{h} of {len(ids)}",
                 "score": float(scores_all[i]) if np.isfinite(scores_all[i]) else None} for s, i in zip(chosen, top, strict=True)]

@@ -2,7 +2,12 @@
 
 A strategy turns the round's score table into an order over the remaining sequences; the base
 class owns ranking, ties (broken by sequence id, so results are reproducible) and NaN handling
-(unscorable sequences go last).
+(unscorable sequences go last), and ``select_top`` is what the driver calls each round. What a
+strategy needs is declared as class attributes: ``needs_scores`` (AIS scoring before selecting),
+``init_from_itss`` (S_init from ITSS, else drawn at random per seed), ``selects_all`` (the full pool,
+no rounds). Strategies compose (as baal's ``CombineHeuristics``): ``Combine`` is a weighted sum of
+other strategies' scores, each optionally divided by its median; ActiveLO (Eq. 17) is
+``Combine([SRL, PIL])``.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from activelo_dist.core.ais import sequence_score
+from activelo_dist.core.ais import median_normalise
 from activelo_dist.errors import ConfigError
 
 
@@ -49,37 +54,67 @@ class Strategy(ABC):
         table = pa.table({"key": key, "id": ids_arr})
         return pc.sort_indices(table, sort_keys=[("key", "ascending"), ("id", "ascending")]).to_numpy()
 
+    def select_top(self, ids, scores: dict[str, np.ndarray], h: int,
+                   rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+        """The round's choice: indices into ``ids`` of the best ``h`` (best first) and every score."""
+        s = self.compute_score(scores, rng) if len(ids) else np.zeros(0)
+        return self.rank_order(ids, s)[: max(int(h), 0)], s
+
     def select(self, ids: list[str], scores: dict[str, np.ndarray], h: int, rng: np.random.Generator) -> list[str]:
-        return self.rank(ids, scores, rng)[:h]
+        top, _ = self.select_top(ids, scores, h, rng)
+        return [ids[i] for i in top]
 
 
-class ActiveLO(Strategy):
-    """SRL + PIL (Eq. 17)."""
+class ScoreColumn(Strategy):
+    """Rank by one column of the AIS score table."""
+
+    column = ""
+
+    def compute_score(self, scores, rng):
+        return np.asarray(scores[self.column], dtype=np.float64)
+
+
+class SRLOnly(ScoreColumn):
+    name = "srl"
+    column = "srl"
+
+
+class PILOnly(ScoreColumn):
+    name = "pil"
+    column = "pil"
+
+
+class Combine(Strategy):
+    """Weighted sum of other strategies' scores; ``normalise[i]``: divide part i by its median first."""
+
+    name = "combine"
+
+    def __init__(self, parts: list[Strategy], weights: list[float], normalise: list[bool] | None = None):
+        if len(parts) != len(weights) or (normalise is not None and len(normalise) != len(parts)):
+            raise ValueError("Combine: one weight (and one normalise flag) per part")
+        self.parts, self.weights = list(parts), [float(w) for w in weights]
+        self.normalise = list(normalise) if normalise is not None else [False] * len(parts)
+        self.needs_scores = any(p.needs_scores for p in self.parts)
+
+    def compute_score(self, scores, rng):
+        total = None
+        for part, w, norm in zip(self.parts, self.weights, self.normalise, strict=True):
+            s = part.compute_score(scores, rng)
+            term = w * (median_normalise(s) if norm else s)
+            total = term if total is None else total + term
+        return np.zeros(len(scores["sequence_id"])) if total is None else total
+
+
+class ActiveLO(Combine):
+    """SRL + PIL (Eq. 17): ``srl_weight · SRL / median + pil_weight · PIL [/ median]``."""
 
     name = "activelo"
 
     def __init__(self, srl_weight: float = 1.0, pil_weight: float = 1.0, normalise: bool = True,
                  normalise_pil: bool | None = None):
-        self.srl_weight, self.pil_weight, self.normalise = srl_weight, pil_weight, normalise
-        self.normalise_pil = normalise_pil
-
-    def compute_score(self, scores, rng):
-        return sequence_score(scores["srl"], scores["pil"], self.srl_weight, self.pil_weight, self.normalise,
-                              self.normalise_pil)
-
-
-class SRLOnly(Strategy):
-    name = "srl"
-
-    def compute_score(self, scores, rng):
-        return np.asarray(scores["srl"], dtype=np.float64)
-
-
-class PILOnly(Strategy):
-    name = "pil"
-
-    def compute_score(self, scores, rng):
-        return np.asarray(scores["pil"], dtype=np.float64)
+        super().__init__([SRLOnly(), PILOnly()], [srl_weight, pil_weight],
+                         [normalise, normalise if normalise_pil is None else normalise_pil])
+        self.srl_weight, self.pil_weight = float(srl_weight), float(pil_weight)
 
 
 class RandomSelection(Strategy):

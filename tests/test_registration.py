@@ -126,7 +126,7 @@ def test_evaluation_passes_constant_velocity_to_the_net(tmp_path, monkeypatch):
     ck = Path(__file__).resolve().parents[1] / "models" / "synthetic-benchmark.pt"  # a real checkpoint: checked up front
     cfg = load_config([], [f"storage.root={tmp_path}"])
     pred = ev.checkpoint_predictor(cfg, ck)
-    assert pred["init"] == "constant_velocity"
+    assert pred.init == "constant_velocity"
     ev.predict_poses(pred, str(tmp_path), "00")
     assert seen["init"] == "constant_velocity"
     cfg_id = load_config([], [f"storage.root={tmp_path}", "model.init=identity"])

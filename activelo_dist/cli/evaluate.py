@@ -65,10 +65,10 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
 
         cfg = load(config, set_)
         predictor = checkpoint_predictor(cfg, checkpoint)
-        out_json, poses_dir = _outputs(cfg, out, poses_out, predictor["label"])
+        out_json, poses_dir = _outputs(cfg, out, poses_out, predictor.label)
         catalog_path = catalog or cfg.catalog_path()
         _check_outputs(out_json, "activelo evaluate", [catalog_path, checkpoint], force)
-        with quiet(cfg.root_path(), "evaluate", verbose, f"evaluate {predictor['label']}: predict every sequence"):
+        with quiet(cfg.root_path(), "evaluate", verbose, f"evaluate {predictor.label}: predict every sequence"):
             result = evaluate_predictor(cfg, predictor, catalog_path, split or cfg.evaluation.split,
                                         poses_dir=poses_dir)
         _finish(cfg, result, out_json, "activelo evaluate")

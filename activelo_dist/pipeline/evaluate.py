@@ -20,7 +20,9 @@ import logging
 import os
 import re
 import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -49,7 +51,7 @@ def pose_file_name(sequence_id: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# predictors (plain dict specs: they travel to Ray workers)
+# predictors: small frozen dataclasses (picklable, they travel to Ray workers)
 # ---------------------------------------------------------------------------------------------
 _MODEL_CACHE: dict[tuple, tuple] = {}
 
@@ -66,9 +68,75 @@ def _load_model(path: str):
     return _MODEL_CACHE[key]
 
 
-def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> dict:
-    from dataclasses import asdict
+@dataclass(frozen=True)
+class Predictor:
+    """Something that gives the poses of a sequence: a trained net, a classical baseline, pose files."""
 
+    label: str
+    point_columns: int = 4
+    kind: ClassVar[str] = "base"
+
+    def predict(self, root: str, sequence_id: str) -> np.ndarray:
+        """``T_world_lidar [n_scans, 4, 4]`` of one sequence."""
+        raise NotImplementedError
+
+    def params(self) -> dict:
+        """What the result JSON records of this predictor (every field but the label)."""
+        return {k: v for k, v in asdict(self).items() if k != "label"}
+
+
+@dataclass(frozen=True)
+class CheckpointPredictor(Predictor):
+    checkpoint: str = ""
+    cache_root: str = ""
+    preprocess: dict = field(default_factory=dict)
+    batch_size: int = 8
+    init: str = "constant_velocity"
+    kind: ClassVar[str] = "checkpoint"
+
+    def predict(self, root: str, sequence_id: str) -> np.ndarray:
+        import torch
+
+        from activelo_dist.data.preprocess import PreprocessParams, ScanCache
+        from activelo_dist.model.infer import predict_sequence
+
+        torch.set_num_threads(1)
+        model, meta = _load_model(self.checkpoint)
+        # The net sees scans preprocessed as in training: the checkpoint's parameters win over the config's.
+        params = PreprocessParams.from_dict(meta.get("preprocess") or self.preprocess)
+        cache = ScanCache(self.cache_root or None, params, self.point_columns)
+        return np.asarray(predict_sequence(model, meta, root, sequence_id, cache, batch_size=self.batch_size,
+                                           point_columns=self.point_columns, init=self.init), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class BaselinePredictor(Predictor):
+    method: str = ""
+    baseline_params: dict = field(default_factory=dict)
+    kind: ClassVar[str] = "baseline"
+
+    def predict(self, root: str, sequence_id: str) -> np.ndarray:
+        from activelo_dist.data.baselines import run_baseline_sequence
+
+        return run_baseline_sequence(self.method, self.baseline_params, root, sequence_id, self.point_columns)
+
+    def params(self) -> dict:  # the JSON's historical key for the method's parameters
+        d = super().params()
+        d["params"] = d.pop("baseline_params")
+        return d
+
+
+@dataclass(frozen=True)
+class FilesPredictor(Predictor):
+    poses_dir: str = ""
+    kind: ClassVar[str] = "files"
+
+    def predict(self, root: str, sequence_id: str) -> np.ndarray:
+        path = Path(self.poses_dir) / pose_file_name(sequence_id)
+        return cam_to_lidar(load_poses_file(path), KittiSequence(root, sequence_id).Tr)
+
+
+def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> CheckpointPredictor:
     from activelo_dist.data.preprocess import preprocess_params
     from activelo_dist.model.infer import read_checkpoint
 
@@ -76,66 +144,34 @@ def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> dict:
     if not path.exists():
         raise ConfigError(f"{path}: checkpoint not found")
     read_checkpoint(path)  # checked once, up front: a bad file fails here, not as every row FAILED
-    return {
-        "kind": "checkpoint",
-        "label": f"net:{path.name}",
-        "checkpoint": str(path.resolve()),
-        "cache_root": str(cfg.root_path() / "cache") if cfg.preprocessing.cache else "",
-        "preprocess": asdict(preprocess_params(cfg.preprocessing)),
-        "batch_size": cfg.evaluation.batch_size,
-        "point_columns": cfg.data.point_columns,
-        "init": cfg.model.init,
-    }
+    return CheckpointPredictor(
+        label=f"net:{path.name}", point_columns=cfg.data.point_columns, checkpoint=str(path.resolve()),
+        cache_root=str(cfg.root_path() / "cache") if cfg.preprocessing.cache else "",
+        preprocess=asdict(preprocess_params(cfg.preprocessing)), batch_size=cfg.evaluation.batch_size,
+        init=cfg.model.init,
+    )
 
 
-def baseline_predictor(cfg: Config, method: str) -> dict:
+def baseline_predictor(cfg: Config, method: str) -> BaselinePredictor:
     from activelo_dist.data.baselines import baseline_params
 
-    return {
-        "kind": "baseline",
-        "label": method,
-        "method": method,
-        "params": baseline_params(method, cfg.evaluation),
-        "point_columns": cfg.data.point_columns,
-    }
+    return BaselinePredictor(label=method, point_columns=cfg.data.point_columns, method=method,
+                             baseline_params=baseline_params(method, cfg.evaluation))
 
 
-def files_predictor(cfg: Config, poses_dir: str | Path, label: str = "") -> dict:
+def files_predictor(cfg: Config, poses_dir: str | Path, label: str = "") -> FilesPredictor:
     """Existing KITTI pose files ``<poses_dir>/<id>.txt`` (camera frame, one pose per scan), e.g. the
     output of another odometry or of an earlier evaluation."""
     poses_dir = Path(poses_dir)
     if not poses_dir.is_dir():
         raise ConfigError(f"{poses_dir}: pose folder not found")
-    return {"kind": "files", "label": label or f"files:{poses_dir.name}", "poses_dir": str(poses_dir.resolve()),
-            "point_columns": cfg.data.point_columns}
+    return FilesPredictor(label=label or f"files:{poses_dir.name}", point_columns=cfg.data.point_columns,
+                          poses_dir=str(poses_dir.resolve()))
 
 
-def predict_poses(predictor: dict, root: str, sequence_id: str) -> np.ndarray:
-    """``T_world_lidar [n_scans, 4, 4]`` of one sequence by the predictor spec."""
-    if predictor["kind"] == "files":
-        path = Path(predictor["poses_dir"]) / pose_file_name(sequence_id)
-        return cam_to_lidar(load_poses_file(path), KittiSequence(root, sequence_id).Tr)
-    if predictor["kind"] == "baseline":
-        from activelo_dist.data.baselines import run_baseline_sequence
-
-        return run_baseline_sequence(predictor["method"], predictor["params"], root, sequence_id,
-                                     predictor["point_columns"])
-    if predictor["kind"] == "checkpoint":
-        import torch
-
-        from activelo_dist.data.preprocess import PreprocessParams, ScanCache
-        from activelo_dist.model.infer import predict_sequence
-
-        torch.set_num_threads(1)
-        model, meta = _load_model(predictor["checkpoint"])
-        # The net sees scans preprocessed as in training: the checkpoint's parameters win over the config's.
-        params = PreprocessParams.from_dict(meta.get("preprocess") or predictor["preprocess"])
-        cache = ScanCache(predictor["cache_root"] or None, params, predictor["point_columns"])
-        return np.asarray(predict_sequence(model, meta, root, sequence_id, cache,
-                                           batch_size=predictor["batch_size"],
-                                           point_columns=predictor["point_columns"],
-                                           init=predictor.get("init", "constant_velocity")), dtype=np.float64)
-    raise ConfigError(f"unknown predictor kind {predictor['kind']!r}; expected 'checkpoint', 'baseline' or 'files'")
+def predict_poses(predictor: Predictor, root: str, sequence_id: str) -> np.ndarray:
+    """``T_world_lidar [n_scans, 4, 4]`` of one sequence by the predictor."""
+    return predictor.predict(root, sequence_id)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -162,7 +198,7 @@ def evaluate_one(job: dict) -> dict:
     out = {"sequence_id": sid, "group": job["group"], "root": root,
            **{k: row[k] for k in ("domain", "weather", "split") if k in row}}
     try:
-        seq = KittiSequence(root, sid, predictor.get("point_columns", 4))
+        seq = KittiSequence(root, sid, predictor.point_columns)
         seq.check_scans_have_poses()
         if seq.n_scans < 2:
             raise DataError(f"{seq.velodyne_dir}: sequence {sid} has {seq.n_scans} scans, need at least 2")
@@ -231,7 +267,7 @@ def _run_jobs(cfg: Config, jobs: list[dict], use_ray: bool) -> list[dict]:
     return results  # type: ignore[return-value]
 
 
-def evaluate_predictor(cfg: Config, predictor: dict, catalog_path: str | Path, split: str | None = "test",
+def evaluate_predictor(cfg: Config, predictor: Predictor, catalog_path: str | Path, split: str | None = "test",
                        out_dir: str | Path | None = None, poses_dir: str | Path | None = None) -> dict:
     """Evaluate ``predictor`` on the catalog's ``split`` (all sequences when None).
 
@@ -241,7 +277,7 @@ def evaluate_predictor(cfg: Config, predictor: dict, catalog_path: str | Path, s
     """
     ev = cfg.evaluation
     rows = catalog_rows(catalog_path, split)
-    label = predictor["label"]
+    label = predictor.label
     write_outputs = out_dir is not None
     out_dir = Path(out_dir) if out_dir is not None else cfg.root_path() / "evaluation" / _SAFE.sub("_", label)
     poses_dir = Path(poses_dir) if poses_dir is not None else out_dir / "poses"
@@ -262,7 +298,7 @@ def evaluate_predictor(cfg: Config, predictor: dict, catalog_path: str | Path, s
     return result
 
 
-def assemble_result(seq_results: list[dict], predictor: dict, catalog_path, split, ev, poses_dir) -> dict:
+def assemble_result(seq_results: list[dict], predictor: Predictor, catalog_path, split, ev, poses_dir) -> dict:
     """Per-sequence rows → JSON-ready result with pooled group rows and the Avg row."""
     by_group: dict[str, list[dict]] = {}
     for r in seq_results:
@@ -277,11 +313,10 @@ def assemble_result(seq_results: list[dict], predictor: dict, catalog_path, spli
     sequences = {}
     for r in seq_results:
         sequences[r["sequence_id"]] = {k: v for k, v in r.items() if not k.startswith("_")}
-    params = {k: v for k, v in predictor.items() if k not in ("kind", "label")}
     return {
-        "method": predictor["label"],
-        "kind": predictor["kind"],
-        "params": params,
+        "method": predictor.label,
+        "kind": predictor.kind,
+        "params": predictor.params(),
         "catalog": str(catalog_path),
         "split": split,
         "lengths_m": list(ev.segment_lengths_m),

@@ -22,6 +22,7 @@ import logging
 import os
 import time
 from dataclasses import asdict, dataclass, field
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -41,13 +42,48 @@ logger = logging.getLogger(__name__)
 # ---------------------------------------------------------------------------------------------
 # persisted run state
 # ---------------------------------------------------------------------------------------------
+class Step(str, Enum):
+    """The steps of a run; ``Step.TRAIN.at(2)`` is the key ``"train:2"`` kept in ``state.json``."""
+
+    INIT = "init"
+    TRAIN = "train"
+    EVAL = "eval"
+    SCORE = "score"
+    SELECT = "select"
+
+    def at(self, r: int | None = None) -> str:
+        if self is Step.INIT:
+            return self.value
+        if r is None:
+            raise ValueError(f"step {self.value} needs a round")
+        return f"{self.value}:{int(r)}"
+
+
+@dataclass
+class SelectionEntry:
+    """One selected sequence: the round it joined, why, and its score then (None: not scored)."""
+
+    sequence_id: str
+    round: int
+    reason: str
+    score: float | None = None
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> SelectionEntry:
+        return cls(str(d["sequence_id"]), int(d["round"]), str(d["reason"]),
+                   None if d.get("score") is None else float(d["score"]))
+
+
 @dataclass
 class RunState:
     strategy: str
     seed: int
     run_name: str
     mlflow_run_id: str | None = None
-    selected: list[dict] = field(default_factory=list)  # {sequence_id, round, reason, score}
+    selected: list[SelectionEntry] = field(default_factory=list)
     steps_done: list[str] = field(default_factory=list)
     checkpoint: str | None = None
     global_epoch: int = 0
@@ -60,7 +96,19 @@ class RunState:
         return step in self.steps_done
 
     def selected_ids(self) -> list[str]:
-        return [s["sequence_id"] for s in self.selected]
+        return [s.sequence_id for s in self.selected]
+
+    def selected_json(self, entries: list[SelectionEntry] | None = None) -> list[dict]:
+        return [e.to_json() for e in (self.selected if entries is None else entries)]
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> RunState:
+        d = dict(d)
+        d["selected"] = [SelectionEntry.from_json(e) for e in d.get("selected", [])]
+        return cls(**d)
 
     def round_record(self, r: int) -> dict:
         while len(self.rounds) <= r:
@@ -71,14 +119,14 @@ class RunState:
 def save_state(state: RunState, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(asdict(state), indent=1, default=float))
+    tmp.write_text(json.dumps(state.to_json(), indent=1, default=float))
     os.replace(tmp, path)
 
 
 def load_state(path: Path) -> RunState | None:
     if not path.is_file():
         return None
-    return RunState(**json.loads(path.read_text()))
+    return RunState.from_json(json.loads(path.read_text()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -183,10 +231,9 @@ class ActiveLoop:
             chosen, reason = list(sel["selected"]), "itss"
             per = sel.get("scores") or {}
             scores = [per.get(s) for s in chosen]
-        st.selected = [{"sequence_id": s, "round": 0, "reason": reason, "score": sc}
-                       for s, sc in zip(chosen, scores, strict=True)]
-        self._tracker().log_selection(0, st.selected)
-        self._mark("init")
+        st.selected = [SelectionEntry(s, 0, reason, sc) for s, sc in zip(chosen, scores, strict=True)]
+        self._tracker().log_selection(0, st.selected_json())
+        self._mark(Step.INIT.at())
 
     def train(self, r: int) -> None:
         from activelo_dist.pipeline.train import train_model
@@ -227,7 +274,7 @@ class ActiveLoop:
         rec["wall_s"]["train"] = wall
         self._tracker().log_round(r, {"train_loss": rec["train_loss"], "budget_pct": rec["budget_pct"],
                                       "n_selected": len(ids), "wall_train_s": wall, **self._cost_metrics(r)})
-        self._mark(f"train:{r}")
+        self._mark(Step.TRAIN.at(r))
 
     def epochs(self, r: int) -> int:
         """The schedule: epochs trained in round r (the full pool's run has only round 0)."""
@@ -239,7 +286,7 @@ class ActiveLoop:
     def _training_key(self, r: int, epochs: int) -> str:
         """Identifies a training result: the selection history and schedule up to round r."""
         st, cfg = self.state, self.cfg
-        history = [sorted(s["sequence_id"] for s in st.selected if s["round"] <= k) for k in range(r + 1)]
+        history = [sorted(s.sequence_id for s in st.selected if s.round <= k) for k in range(r + 1)]
         sched = [self.epochs(k) for k in range(r + 1)]
         blob = json.dumps({"h": history, "e": sched, "seed": self.train_cfg.train.seed, "full": self.strategy.selects_all,
                            "model": config_to_dict(cfg)["model"], "train": config_to_dict(cfg)["train"],
@@ -275,7 +322,7 @@ class ActiveLoop:
         tracker = self._tracker()
         tracker.log_round(r, {**metrics, "wall_evaluate_s": wall, "budget_pct": self.budget_pct()})
         tracker.log_artifacts(out_dir, f"round{r:02d}/eval")
-        self._mark(f"eval:{r}")
+        self._mark(Step.EVAL.at(r))
 
     def score(self, r: int) -> None:
         from activelo_dist.pipeline.scoring import score_sequences, write_scores
@@ -311,7 +358,7 @@ class ActiveLoop:
         tracker = self._tracker()
         tracker.log_round(r, {"wall_score_s": wall, **self._cost_metrics(r)})
         tracker.log_artifact(path, f"round{r:02d}")
-        self._mark(f"score:{r}")
+        self._mark(Step.SCORE.at(r))
 
     def _eval_key(self) -> str:
         blob = json.dumps({"evaluation": config_to_dict(self.cfg)["evaluation"], "cat": str(self.catalog_path)},
@@ -350,16 +397,17 @@ class ActiveLoop:
         # columnar ranking: the pool's ids stay an arrow array; only the h chosen become Python
         top, scores_all = self.strategy.select_top(ids, cols, h, self._rng("select", r))
         chosen = ids.take(pa.array(top, pa.int64())).to_pylist()
-        new = [{"sequence_id": s, "round": r + 1, "reason": f"{self.strategy.name} top-{h} of {len(ids)}",
-                "score": float(scores_all[i]) if np.isfinite(scores_all[i]) else None} for s, i in zip(chosen, top, strict=True)]
+        new = [SelectionEntry(s, r + 1, f"{self.strategy.name} top-{h} of {len(ids)}",
+                              float(scores_all[i]) if np.isfinite(scores_all[i]) else None)
+               for s, i in zip(chosen, top, strict=True)]
         st.selected.extend(new)
         st.round_record(r)["wall_s"]["select"] = time.perf_counter() - t0
-        self._tracker().log_selection(r + 1, new)
-        self._mark(f"select:{r}")
+        self._tracker().log_selection(r + 1, st.selected_json(new))
+        self._mark(Step.SELECT.at(r))
 
     def _cost_metrics(self, r: int) -> dict:
         st, cfg = self.state, self.cfg
-        n_init = sum(1 for s in st.selected if s["round"] == 0)
+        n_init = sum(1 for s in st.selected if s.round == 0)
         return {
             "cost_sequence_epochs": st.costs["sequence_epochs"],
             "cost_sequence_passes_scored": st.costs["sequence_passes_scored"],
@@ -377,24 +425,24 @@ class ActiveLoop:
         if st.finished:
             logger.info("[%s] already finished; nothing to do", st.run_name)
             return self.summary()
-        if not st.done("init"):
+        if not st.done(Step.INIT.at()):
             write_config(cfg, self.run_dir / "config.yaml")
             tracker.log_artifact(self.run_dir / "config.yaml", "")
             self.initial_selection()
         last_round = 0 if self.strategy.selects_all else cfg.strategy.rounds
         r = 0
         while True:
-            if not st.done(f"train:{r}"):
+            if not st.done(Step.TRAIN.at(r)):
                 self.train(r)
             is_last = (r >= last_round or not self.remaining_mask().any()
                        or len(st.selected) >= self._budget_cap())
-            if self.has_test and (r % cfg.strategy.eval_every == 0 or is_last) and not st.done(f"eval:{r}"):
+            if self.has_test and (r % cfg.strategy.eval_every == 0 or is_last) and not st.done(Step.EVAL.at(r)):
                 self.evaluate(r)
             if is_last:
                 break
-            if self.strategy.needs_scores and not st.done(f"score:{r}"):
+            if self.strategy.needs_scores and not st.done(Step.SCORE.at(r)):
                 self.score(r)
-            if not st.done(f"select:{r}"):
+            if not st.done(Step.SELECT.at(r)):
                 self.select(r)
             r += 1
         st.finished = True

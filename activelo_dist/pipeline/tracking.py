@@ -105,7 +105,7 @@ class Tracker:
         self.client.log_artifact(run_id, str(Path(run_dir) / "state.json"), "final")
         with tempfile.TemporaryDirectory() as d:
             p = Path(d) / "selected_final.json"
-            p.write_text(json.dumps(self.state.selected, indent=1))
+            p.write_text(json.dumps(self.state.selected_json(), indent=1))
             self.client.log_artifact(run_id, str(p), "final")
         if checkpoint and Path(checkpoint).is_dir():
             self.client.log_artifacts(run_id, str(checkpoint), "final/model")

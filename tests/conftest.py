@@ -26,6 +26,16 @@ def wads_root() -> Path:
     return WADS_ROOT
 
 
+@pytest.fixture(scope="session")
+def tiny_pool(tmp_path_factory) -> Path:
+    """The synthetic `tiny` pool (no KITTI needed), generated once per session; tests read it and
+    copy it before changing anything (``tests/test_hardening.py:copy_pool``)."""
+    from activelo_dist.pipeline.synth_job import generate_pool
+
+    out = tmp_path_factory.mktemp("tiny_pool")
+    return Path(generate_pool("tiny", out, seed=0, workers=1, progress=False, in_process=True))
+
+
 @pytest.fixture
 def ray_local():
     """A local Ray cluster (2 CPUs, loopback only), shared by the tests while it is up.

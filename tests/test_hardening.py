@@ -39,14 +39,6 @@ def one_error_line(r) -> str:
     return errors[0]
 
 
-@pytest.fixture(scope="module")
-def tiny_pool(tmp_path_factory):
-    from activelo_dist.pipeline.synth_job import generate_pool
-
-    out = tmp_path_factory.mktemp("tiny")
-    return Path(generate_pool("tiny", out, seed=0, workers=1, progress=False, in_process=True))
-
-
 def copy_pool(src_catalog: Path, dst: Path) -> Path:
     """A private copy of the tiny pool (files and a catalog pointing at them) a test may damage."""
     import shutil

@@ -21,14 +21,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.ray]
 TINY = TINY_LOOP_CONFIG.replace("{experiment}", "e2e")
 
 
-@pytest.fixture(scope="module")
-def tiny_pool(tmp_path_factory):
-    from activelo_dist.pipeline.synth_job import generate_pool
-
-    out = tmp_path_factory.mktemp("tinypool")
-    return generate_pool("tiny", out, seed=0, workers=2, progress=False, in_process=True)
-
-
 def _write_cfg(tmp: Path, catalog: Path) -> Path:
     p = tmp / "cfg.yaml"
     p.write_text(TINY.format(root=tmp / "root", catalog=catalog))

@@ -17,12 +17,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
 
 @pytest.fixture(scope="module")
-def seeded_run(tmp_path_factory):
-    from activelo_dist.pipeline.synth_job import generate_pool
-
+def seeded_run(tiny_pool, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("seeds")
-    catalog = generate_pool("tiny", tmp / "pool", seed=0, workers=2, progress=False, in_process=True)
-    text = TINY_LOOP_CONFIG.replace("{experiment}", "seeds").format(root=tmp / "root", catalog=catalog)
+    text = TINY_LOOP_CONFIG.replace("{experiment}", "seeds").format(root=tmp / "root", catalog=tiny_pool)
     text = text.replace("  names: [activelo]\n", "  names: [activelo, srl, random]\n  seeds: [0, 1]\n")
     text += "evaluation:\n  baselines: [kiss-icp]\n"
     cfg = tmp / "cfg.yaml"

@@ -167,6 +167,8 @@ class RunDisplay:
             return "pool: generate (if absent) and check the sequences", ("pool",)
         if phase == "done":
             return "done: writing the summary", ("done",)
+        if str(p.get("run", "")).startswith("baseline-"):  # classical rows, before the runs
+            return f"{p['run']}: {p.get('detail', '')} on the test split", (p.get("run"), "baseline")
         parts = [f"{p.get('run', '')} ({p.get('run_index', 0)}/{p.get('n_runs', 0)})"]
         n_rounds = int(p.get("n_rounds") or 0)
         parts.append(f"round {p.get('round', 0)}/{n_rounds}" if n_rounds else "full pool")

@@ -29,11 +29,13 @@ def summarise(rows: list[dict]) -> dict:
     def col(name):
         return np.array([float(r.get(name) or 0.0) for r in rows])
 
-    step = col("length_m") / np.maximum(col("n_scans") - 1, 1)
+    # the stretch the scans cover (a KITTI replay keeps every pose of the drive, scans for a window)
+    scanned = col("scan_length_m") if "scan_length_m" in rows[0] else col("length_m")
+    step = scanned / np.maximum(col("n_scans") - 1, 1)
     return {
         "n": len(rows),
         "m_per_frame": float(step.mean()), "m_per_frame_min": float(step.min()), "m_per_frame_max": float(step.max()),
-        "length_min_m": float(col("length_m").min()), "length_max_m": float(col("length_m").max()),
+        "length_min_m": float(scanned.min()), "length_max_m": float(scanned.max()),
         "points_per_scan": float(col("mean_points").mean()) if "mean_points" in rows[0] else float("nan"),
         "snow_pct": 100 * float(col("snow_fraction").mean()) if "snow_fraction" in rows[0] else float("nan"),
         "snow_pct_max": 100 * float(col("snow_fraction").max()) if "snow_fraction" in rows[0] else float("nan"),

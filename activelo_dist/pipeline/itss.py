@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -44,6 +46,9 @@ from activelo_dist.data.features_io import FeatureParams, feature_params_from_co
 from activelo_dist.data.outputs import write_json
 from activelo_dist.errors import DataError, SelectionError
 from activelo_dist.pipeline.features import cache_key, compute_features, read_cached_features, write_features
+
+if TYPE_CHECKING:
+    from activelo_dist.config import Config
 
 logger = logging.getLogger(__name__)
 
@@ -207,79 +212,95 @@ def _log_mlflow(cfg, params: dict, metrics: dict, artifacts: list[Path]) -> str 
         return run.info.run_id
 
 
-def run_itss(cfg, catalog_path, u: int | None, out_path, use_ray: bool = True) -> dict:
-    """Select the initial training set; write ``out_path`` (JSON) and return its content."""
-    t_start = time.perf_counter()
-    catalog_path = Path(catalog_path)
-    out_path = Path(out_path)
+@dataclass
+class _Scored:
+    """The ITSS pool after quarantine, scored, with its interval cells."""
+
+    full: pa.Table  # every pool row, quarantined ones too
+    usable: np.ndarray  # [n_full] bool
+    excluded: list[dict]
+    table: pa.Table  # the usable rows with scores
+    stats: dict
+    so_iv: object
+    v_iv: object
+    so_cell: np.ndarray
+    v_cell: np.ndarray
+
+    @property
+    def score(self) -> np.ndarray:
+        return _col(self.table, "score")
+
+
+def _score_pool(cfg: Config, full: pa.Table, catalog_path: Path) -> _Scored:
+    """Quarantine, Eq. 8-11 scores, and the s_o / v_mean interval cells of every usable sequence."""
     it = cfg.itss
-    u = int(it.u if u is None else u)
-    catalog = read_catalog(catalog_path)
-    pool = pool_rows(catalog, it.domain, str(catalog_path))
-    params = feature_params_from_config(it, cfg.data)
-    key = cache_key(pool, params)
-    features_path = _features_path(cfg, out_path, key)
-    table, reused = load_or_compute_features(cfg, pool, features_path, params, key, use_ray=use_ray)
-    full = table
     usable, excluded = _quarantine(full, cfg.data.strict)
     table = full.filter(pa.array(usable))
     if table.num_rows == 0:
         raise SelectionError(f"{catalog_path}: every pool sequence was quarantined; see the warnings above")
     table, stats = add_pool_scores(table, it.lambdas, it.normalisation)
-
     so_iv = make_intervals(_col(table, "s_o"), it.n_intervals, "s_o", it.interval_kind)
     v_iv = make_intervals(_col(table, "v_mean"), it.n_intervals, "v_mean", it.interval_kind)
-    so_cell, v_cell = so_iv.labels(_col(table, "s_o")), v_iv.labels(_col(table, "v_mean"))
-    score = _col(table, "score")
-    if it.budget_kind == "sequences":
-        res = select_exact(score, so_cell, v_cell, u, so_iv.n, v_iv.n, time_limit_s=it.time_limit_s)
-    else:
-        if not it.budget > 0:
-            raise SelectionError(f"itss.budget_kind = {it.budget_kind!r} needs itss.budget > 0 ({it.budget_kind}), got {it.budget}")
-        costs = _col(table, "n_frames" if it.budget_kind == "frames" else "length_m")
-        res = select_knapsack(score, costs, it.budget, so_cell, v_cell, so_iv.n, v_iv.n,
-                              time_limit_s=it.time_limit_s, mip_rel_gap=it.mip_rel_gap)
+    return _Scored(full, usable, excluded, table, stats, so_iv, v_iv, so_iv.labels(_col(table, "s_o")),
+                   v_iv.labels(_col(table, "v_mean")))
 
-    ids = table.column("sequence_id").to_pylist()
-    selected_ids = [ids[i] for i in res.selected]
-    # features.parquet: every pool row (quarantined ones too, so the cache stays complete) with
-    # every quantity, the scores and cells (NaN / -1 where excluded), the selection flag, the parameters
-    sel_flag = np.zeros(table.num_rows, dtype=bool)
-    sel_flag[res.selected] = True
-    where = np.flatnonzero(usable)
-    out_table = full
+
+def _solve(cfg: Config, sc: _Scored, u: int):
+    """The integer program: exactly u sequences, or a frame / length budget (knapsack)."""
+    it = cfg.itss
+    if it.budget_kind == "sequences":
+        return select_exact(sc.score, sc.so_cell, sc.v_cell, u, sc.so_iv.n, sc.v_iv.n, time_limit_s=it.time_limit_s)
+    if not it.budget > 0:
+        raise SelectionError(f"itss.budget_kind = {it.budget_kind!r} needs itss.budget > 0 ({it.budget_kind}), got {it.budget}")
+    costs = _col(sc.table, "n_frames" if it.budget_kind == "frames" else "length_m")
+    return select_knapsack(sc.score, costs, it.budget, sc.so_cell, sc.v_cell, sc.so_iv.n, sc.v_iv.n,
+                           time_limit_s=it.time_limit_s, mip_rel_gap=it.mip_rel_gap)
+
+
+def _feature_table(sc: _Scored, selected: np.ndarray) -> pa.Table:
+    """features.parquet: every pool row (quarantined ones too, so the cache stays complete) with
+    every quantity, the scores and cells (NaN / -1 where excluded), the selection flag."""
+    sel_flag = np.zeros(sc.table.num_rows, dtype=bool)
+    sel_flag[selected] = True
+    where = np.flatnonzero(sc.usable)
+    out_table = sc.full
     for name, arr, fill in (("length_share", None, np.nan), ("F_var", None, np.nan), ("F_impor", None, np.nan),
-                            ("score", None, np.nan), ("so_interval", so_cell, -1), ("v_interval", v_cell, -1),
+                            ("score", None, np.nan), ("so_interval", sc.so_cell, -1), ("v_interval", sc.v_cell, -1),
                             ("selected", sel_flag, False)):
-        vals = _col(table, name) if arr is None else np.asarray(arr)
-        col = np.full(full.num_rows, fill, dtype=vals.dtype if fill is not np.nan else np.float64)
+        vals = _col(sc.table, name) if arr is None else np.asarray(arr)
+        col = np.full(sc.full.num_rows, fill, dtype=vals.dtype if fill is not np.nan else np.float64)
         col[where] = vals
         if name in out_table.column_names:
             out_table = out_table.drop_columns([name])
         out_table = out_table.append_column(name, pa.array(col))
-    write_features(out_table, features_path, key, {"normalisation_stats": stats, "lambdas": list(it.lambdas),
-                                               "normalisation": it.normalisation})
+    return out_table
 
-    result = {
-        "selected": selected_ids,
+
+def _result(cfg: Config, sc: _Scored, res, u: int, params: FeatureParams, features_path: Path, reused: bool,
+            catalog_path: Path) -> dict:
+    """The selection JSON (``activelo itss``'s output and what the driver reads)."""
+    it, table, score = cfg.itss, sc.table, sc.score
+    ids = table.column("sequence_id").to_pylist()
+    return {
+        "selected": [ids[i] for i in res.selected],
         "objective": res.objective,
         "status": res.status,
-        "u": u if it.budget_kind == "sequences" else len(selected_ids),
+        "u": u if it.budget_kind == "sequences" else len(res.selected),
         "method": res.method,
         "budget_kind": it.budget_kind,
         "budget": it.budget if it.budget_kind != "sequences" else None,
         "bound": res.bound,
         "gap": res.gap,
         "pool_size": int(table.num_rows),
-        "excluded": excluded,
-        "intervals": {"kind": it.interval_kind, "s_o": so_iv.as_dict(), "v_mean": v_iv.as_dict()},
+        "excluded": sc.excluded,
+        "intervals": {"kind": it.interval_kind, "s_o": sc.so_iv.as_dict(), "v_mean": sc.v_iv.as_dict()},
         "n_variables": res.n_variables,
         "n_fixed": res.n_fixed,
         "n_candidates": res.n_candidates,
         "solve_seconds": res.solve_time_s,
         "lambdas": list(it.lambdas),
         "normalisation": it.normalisation,
-        "normalisation_stats": stats,
+        "normalisation_stats": sc.stats,
         "feature_params": params.as_dict(),
         "features_path": str(features_path),
         "features_reused": reused,
@@ -288,21 +309,41 @@ def run_itss(cfg, catalog_path, u: int | None, out_path, use_ray: bool = True) -
         "sequences": [
             {"sequence_id": ids[i], "score": float(score[i]), "F_var": float(_col(table, "F_var")[i]),
              "F_impor": float(_col(table, "F_impor")[i]), "s_o": float(_col(table, "s_o")[i]),
-             "v_mean": float(_col(table, "v_mean")[i]), "so_interval": int(so_cell[i]), "v_interval": int(v_cell[i])}
+             "v_mean": float(_col(table, "v_mean")[i]), "so_interval": int(sc.so_cell[i]),
+             "v_interval": int(sc.v_cell[i])}
             for i in res.selected
         ],
     }
+
+
+def run_itss(cfg: Config, catalog_path, u: int | None, out_path, use_ray: bool = True) -> dict:
+    """Select the initial training set; write ``out_path`` (JSON) and return its content."""
+    t_start = time.perf_counter()
+    catalog_path, out_path = Path(catalog_path), Path(out_path)
+    it = cfg.itss
+    u = int(it.u if u is None else u)
+    pool = pool_rows(read_catalog(catalog_path), it.domain, str(catalog_path))
+    params = feature_params_from_config(it, cfg.data)
+    key = cache_key(pool, params)
+    features_path = _features_path(cfg, out_path, key)
+    full, reused = load_or_compute_features(cfg, pool, features_path, params, key, use_ray=use_ray)
+    sc = _score_pool(cfg, full, catalog_path)
+    res = _solve(cfg, sc, u)
+    write_features(_feature_table(sc, res.selected), features_path, key,
+                   {"normalisation_stats": sc.stats, "lambdas": list(it.lambdas), "normalisation": it.normalisation})
+    result = _result(cfg, sc, res, u, params, features_path, reused, catalog_path)
     result["seconds"] = time.perf_counter() - t_start
-    write_json(out_path, result, "activelo itss")
+    write_json(out_path, result, "activelo itss")  # the selection is on disk before MLflow is tried
 
     mlflow_params = {f"itss.{k}": v for k, v in it.model_dump(mode="json").items()}
     mlflow_params.update({"itss.u_requested": u, "features.params_hash": params.hash(), "features.key": key,
                           "catalog": str(catalog_path)})
-    metrics = {"objective": res.objective, "n_selected": len(selected_ids), "pool_size": table.num_rows,
-               "n_excluded": len(excluded), "solve_seconds": res.solve_time_s, "gap": res.gap}
+    metrics = {"objective": res.objective, "n_selected": len(result["selected"]), "pool_size": sc.table.num_rows,
+               "n_excluded": len(sc.excluded), "solve_seconds": res.solve_time_s, "gap": res.gap}
     run_id = _log_mlflow(cfg, mlflow_params, metrics, [out_path, features_path])
     if run_id:
         result["mlflow_run_id"] = run_id
         write_json(out_path, result, "activelo itss")
-    logger.info("ITSS selected %s (objective %.4f, %s) from %d sequences", selected_ids, res.objective, res.status, table.num_rows)
+    logger.info("ITSS selected %s (objective %.4f, %s) from %d sequences", result["selected"], res.objective,
+                res.status, sc.table.num_rows)
     return result

@@ -38,6 +38,7 @@ class QuietConsole:
         self.t0 = time.time()
         self._last_key: object = None
         self._line_open = False
+        self.initial_status: str = ""  # progress line shown on entering (set by cli.common.quiet)
         self.term = sys.stderr
         self.out = sys.stdout
 
@@ -48,6 +49,7 @@ class QuietConsole:
         self._saved_level = root.level
         if self.verbose:
             return self
+        assert self.log_path is not None  # verbose is forced on when there is no log path
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "a", buffering=1, encoding="utf-8", errors="replace")  # noqa: SIM115
         self._log.write(f"\n==== {time.strftime('%Y-%m-%d %H:%M:%S')} {redact(' '.join(sys.argv))}\n")
@@ -68,7 +70,7 @@ class QuietConsole:
         term_h.addFilter(lambda r: r.name.startswith("activelo_dist"))
         root.handlers = [file_h, term_h]
         root.setLevel(logging.INFO)
-        if getattr(self, "initial_status", ""):
+        if self.initial_status:
             self.status(self.initial_status, "initial")
         return self
 

@@ -301,7 +301,7 @@ class KittiSequence:
         except OSError as exc:
             raise DataError(f"{self.velodyne_dir}: cannot list scans ({exc.strerror or exc})") from None
         by_frame: dict[int, str] = {}
-        loose: list[str] = []
+        loose: list[tuple[str, int]] = []  # (file name, frame) of names that are not six digits
         for name in names:
             m = _LOOSE_SCAN_RE.match(name)
             if not m:
@@ -311,11 +311,11 @@ class KittiSequence:
                 raise DataError(f"{self.velodyne_dir}: {by_frame[frame]} and {name} both name frame {frame}; keep one")
             by_frame[frame] = name
             if not _SCAN_RE.match(name):
-                loose.append(name)
+                loose.append((name, frame))
         if loose:
             raise DataError(
-                f"{self.velodyne_dir}: scan file name {loose[0]!r} is not NNNNNN.bin (six digits, e.g. "
-                f"{int(_LOOSE_SCAN_RE.match(loose[0]).group(1)):06d}.bin); {len(loose)} such file(s); rename them"
+                f"{self.velodyne_dir}: scan file name {loose[0][0]!r} is not NNNNNN.bin (six digits, e.g. "
+                f"{loose[0][1]:06d}.bin); {len(loose)} such file(s); rename them"
             )
         return np.asarray(sorted(by_frame), dtype=np.int64)
 

@@ -63,6 +63,7 @@ import logging
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from activelo_dist.core.se3 import se3_inverse, transform_points
@@ -164,9 +165,8 @@ def gated_arc_length(positions: np.ndarray, stop_gate_m: float) -> tuple[np.ndar
     if stop_gate_m <= 0:
         steps = np.linalg.norm(np.diff(P, axis=0), axis=1)  # Σ ||p_f - p_{f+1}|| (Eq. 3)
         s[1:] = np.cumsum(steps)
-        kept = np.flatnonzero(np.r_[True, steps > 0])
-        return s, kept
-    kept = [0]
+        return s, np.flatnonzero(np.r_[True, steps > 0])
+    kept: list[int] = [0]
     last = P[0]
     acc = 0.0
     for f in range(1, n):
@@ -350,7 +350,7 @@ def pair_outliers(Q_i: np.ndarray, Q_j: np.ndarray, T_i_j: np.ndarray, eps_m: fl
     return n_out, int(len(Q_i))
 
 
-def outlier_proportion(n_outliers: np.ndarray, n_points: np.ndarray) -> float:
+def outlier_proportion(n_outliers: ArrayLike, n_points: ArrayLike) -> float:
     """s_o = Σ Num(Q_i^o) / Σ Num(Q_i) (Eq. 7); NaN when no scan pair was measured."""
     total = float(np.sum(n_points))
     if total == 0:

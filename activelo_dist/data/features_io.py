@@ -65,7 +65,7 @@ class FeatureParams:
     def from_any(cls, params: FeatureParams | dict | None) -> FeatureParams:
         if params is None:
             return cls()
-        if isinstance(params, cls):
+        if isinstance(params, FeatureParams):
             return params
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(params) - names)
@@ -110,7 +110,7 @@ def sequence_outliers(seq: KittiSequence, params: FeatureParams) -> dict:
                     f"{seq.scan_path(f)}: frame {f} has no pose ({seq.poses_path} has {len(T_world_lidar)} poses)"
                 )
         # keep only the previous scan: reuse it when this pair starts where the last one ended
-        Q_i = prev_scan if prev_frame == f_i else seq.load_scan(f_i)[:, :3]
+        Q_i = prev_scan if prev_scan is not None and prev_frame == f_i else seq.load_scan(f_i)[:, :3]
         Q_j = seq.load_scan(f_j)[:, :3]
         T_i_j = se3_inverse(T_world_lidar[f_i]) @ T_world_lidar[f_j]  # relative pose, frame j in frame i
         n_out, n_pts = pair_outliers(Q_i, Q_j, T_i_j, params.outlier_eps_m)  # Eq. 6

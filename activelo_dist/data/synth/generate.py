@@ -206,7 +206,10 @@ def generate_sequence(spec: SequenceSpec, out_root: str | Path, nthreads: int = 
     sid = spec.sequence_id
     if not overwrite and is_sequence_complete(out_root, spec):
         logger.info("%s: complete on disk, kept", sid)
-        return _row(out_root, spec, read_synth_meta(out_root, sid)["stats"])
+        meta = read_synth_meta(out_root, sid)
+        if meta is None:  # removed or damaged since the completeness check
+            raise DataError(f"{out_root / 'sequences' / sid / SPEC_FILE}: unreadable right after it was found complete")
+        return _row(out_root, spec, meta["stats"])
 
     world = build_world(spec, nthreads=nthreads)
     tmp_root = out_root / TMP_DIR / f"{sid}-{uuid.uuid4().hex[:8]}"

@@ -389,7 +389,8 @@ def preset_quickstart(seed: int = 0, kitti_poses: str | Path | None = None) -> l
         return specs
     rng = _preset_rng(seed, "quickstart-clear")
     clear = []
-    for k, scene_type in enumerate(("urban", "suburban", "open")):
+    clear_scenes: tuple[SceneType, ...] = ("urban", "suburban", "open")
+    for k, scene_type in enumerate(clear_scenes):
         clear.append(SequenceSpec(
             sequence_id=f"clear{k:03d}", index=100 + k, seed=sequence_seed(seed, 100 + k), split="pool",
             domain="general", difficulty=0.3 if scene_type == "open" else 0.05, preset="quickstart",

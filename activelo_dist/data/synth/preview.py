@@ -85,7 +85,7 @@ def render_preview(root: str | Path, sequence_id: str, frames: list[int] | None,
             logger.warning("%s: %d labels for %d points; ignoring labels", lp, len(labels), len(pts))
             labels = None
         fig = plt.figure(figsize=(13, 8.5))
-        ax = fig.add_axes([0.05, 0.36, 0.5, 0.58])
+        ax = fig.add_axes((0.05, 0.36, 0.5, 0.58))
         near = np.all(np.abs(pts[:, :2]) < extent_m, axis=1)
         if labels is not None:
             col = np.array([_CLASS_COLOURS.get(int(c), ("other", (0.5, 0.5, 0.5)))[1] for c in labels])
@@ -105,7 +105,7 @@ def render_preview(root: str | Path, sequence_id: str, frames: list[int] | None,
         ax.set_xlabel("x forward (m)")
         ax.set_ylabel("y left (m)")
         ax.set_title(f"{sequence_id} frame {f}: {len(pts)} points, top-down (|x|,|y| < {extent_m:.0f} m)")
-        ax2 = fig.add_axes([0.05, 0.05, 0.9, 0.24])
+        ax2 = fig.add_axes((0.05, 0.05, 0.9, 0.24))
         img = _spherical(pts, fov, n_rows, n_cols)
         im = ax2.imshow(img, aspect="auto", cmap="turbo", vmin=0, vmax=60, interpolation="nearest",
                         extent=(180, -180, fov[0], fov[1]))

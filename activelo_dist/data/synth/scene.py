@@ -354,8 +354,8 @@ def build_static_world(scene: SceneSpec, path: ArcPath, s_range: tuple[float, fl
                 place.parked_car(s, side * PARKING_LATERAL, rng, 5.6)
         else:  # open road: sparse, but real open roads have edges, banks, posts and field boundaries
             _open_side(place, rng, s0, s1, side, dens, snowy, utility=(side == utility_side))
-    V, F, L, A = soup.arrays()
-    return StaticWorld(V, F, L, A, place.n)
+    V, F, labels, A = soup.arrays()
+    return StaticWorld(V, F, labels, A, place.n)
 
 
 def _open_side(place: _Placer, rng: np.random.Generator, s0: float, s1: float, side: float, dens: float,

@@ -22,6 +22,7 @@ frame's pose. Per ray, in this order (docs/synth.md):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,8 +54,8 @@ class MeshLayer:
 
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)),
+            o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),  # type: ignore[call-overload]
+            o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)),  # type: ignore[call-overload]
         )
         self.n_triangles = len(triangles)
         # Index n_triangles is what a miss (open3d's INVALID_ID, clipped) looks up.
@@ -90,7 +91,7 @@ class Lidar:
         """Ray directions in the sensor frame after rotating the pattern by ``phase``. ``[N, 3]``."""
         return self.dirs @ self.phase_rotation(phase).T
 
-    def cast(self, layers: list[MeshLayer], T_world_lidar: np.ndarray, phase: float = 0.0,
+    def cast(self, layers: Sequence[MeshLayer | None], T_world_lidar: np.ndarray, phase: float = 0.0,
              nthreads: int = 0) -> RayHits:
         """Nearest hit of every ray (pattern rotated by ``phase``) over all layers."""
         import open3d as o3d
@@ -100,7 +101,11 @@ class Lidar:
         rays[:, :3] = T_world_lidar[:3, 3]
         np.matmul(self.dirs32, R.T.astype(np.float32), out=rays[:, 3:])
         rays_t = o3d.core.Tensor.from_numpy(rays)
-        best = albedo = cos_inc = label = None
+        # best (t_hit) is set with albedo, cos_inc and label by the first non-empty layer
+        best: np.ndarray | None = None
+        albedo: np.ndarray = np.empty(0)
+        cos_inc: np.ndarray = np.empty(0)
+        label: np.ndarray = np.empty(0)
         for layer in layers:
             if layer is None or layer.n_triangles == 0:
                 continue
@@ -220,7 +225,7 @@ class Lidar:
 
         idx = np.flatnonzero(keep)
         inten = hits.albedo[idx] * (f32(0.4) + f32(0.6) * hits.cos_inc[idx])
-        if snowing:
+        if T_s is not None:  # snowing
             inten *= T_s[idx]
         if use_f is not None:
             inten *= shadow[idx]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -131,7 +132,7 @@ def representative_window(xy: np.ndarray, yaw: np.ndarray, n: int, min_speed: fl
     w = np.abs(np.diff(yaw))  # [N-1] rad/frame
     k = n - 1  # steps inside a window
     score = np.zeros(N - n + 1)
-    mean_v = None
+    window_means: list[np.ndarray] = []  # per window: mean speed, then mean |yaw rate|
     for x in (v, w):
         c1 = np.concatenate([[0.0], np.cumsum(x)])
         c2 = np.concatenate([[0.0], np.cumsum(x * x)])
@@ -139,9 +140,8 @@ def representative_window(xy: np.ndarray, yaw: np.ndarray, n: int, min_speed: fl
         sd = np.sqrt(np.maximum((c2[k:] - c2[:-k]) / k - m * m, 0.0))
         scale = max(float(x.std()), 1e-9)
         score += np.abs(m - x.mean()) / scale + np.abs(sd - x.std()) / scale
-        if mean_v is None:
-            mean_v = m
-    moving = mean_v >= min_speed
+        window_means.append(m)
+    moving = window_means[0] >= min_speed
     if moving.any():
         score = np.where(moving, score, np.inf)
     return int(np.argmin(score))
@@ -150,11 +150,18 @@ def representative_window(xy: np.ndarray, yaw: np.ndarray, n: int, min_speed: fl
 # ---------------------------------------------------------------------------------------------
 # procedural drives
 # ---------------------------------------------------------------------------------------------
-_STYLES = {
-    #            straight (m)   turn radius (m)  turn angle (deg)  p(turn after a straight)
-    "city": dict(straight=(8.0, 60.0), radius=(7.0, 25.0), angle=(20.0, 100.0), p_turn=0.75),
-    "suburban": dict(straight=(15.0, 90.0), radius=(10.0, 45.0), angle=(15.0, 90.0), p_turn=0.6),
-    "highway": dict(straight=(80.0, 300.0), radius=(300.0, 900.0), angle=(3.0, 20.0), p_turn=0.8),
+class _Style(TypedDict):
+    straight: tuple[float, float]  # straight length range (m)
+    radius: tuple[float, float]  # turn radius range (m)
+    angle: tuple[float, float]  # turn angle range (deg)
+    p_turn: float  # probability of a turn after a straight
+
+
+_STYLES: dict[str, _Style] = {
+    #              straight (m)   turn radius (m)  turn angle (deg)  p(turn after a straight)
+    "city": _Style(straight=(8.0, 60.0), radius=(7.0, 25.0), angle=(20.0, 100.0), p_turn=0.75),
+    "suburban": _Style(straight=(15.0, 90.0), radius=(10.0, 45.0), angle=(15.0, 90.0), p_turn=0.6),
+    "highway": _Style(straight=(80.0, 300.0), radius=(300.0, 900.0), angle=(3.0, 20.0), p_turn=0.8),
 }
 A_ACC, A_DEC, A_LAT = 2.0, 3.0, 2.5  # m/s^2: comfortable acceleration, braking, lateral
 

@@ -204,11 +204,11 @@ def predict_sequence(
     rel = []
     prev = with_tree(cache.get(root, sequence_id, frames[0]))
     step = 1 if init == "constant_velocity" else max(1, int(batch_size))
-    T_last = None
+    T_last: np.ndarray | None = None  # last relative pose of the previous chunk [4, 4]
     for s in range(1, len(frames), step):
         chunk = [with_tree(cache.get(root, sequence_id, f)) for f in frames[s : s + step]]
         tgts = [prev] + chunk[:-1]
-        T_init = None if T_last is None or init == "identity" else T_last[None]
+        T_init: np.ndarray | None = None if T_last is None or init == "identity" else T_last[None]
         T = predict_pairs(
             model,
             np.stack([c["xyz"] for c in chunk]),

@@ -73,13 +73,14 @@ def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | Non
             dist[b], idx[b] = trees[b].query(q[b], 1)
         return torch.from_numpy(idx).to(query.device), torch.from_numpy(dist).to(query.device)
     rows = max(1, _NN_BLOCK // max(1, m * B))
-    idx, dist = [], []
+    idx_blocks: list[torch.Tensor] = []
+    dist_blocks: list[torch.Tensor] = []
     for s in range(0, n, rows):
         d = torch.cdist(query[:, s : s + rows], ref)  # [B, rows, m]
         v, i = d.min(-1)
-        idx.append(i)
-        dist.append(v)
-    return torch.cat(idx, 1), torch.cat(dist, 1)
+        idx_blocks.append(i)
+        dist_blocks.append(v)
+    return torch.cat(idx_blocks, 1), torch.cat(dist_blocks, 1)
 
 
 def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -203,7 +203,7 @@ def pyramid_graphs(xyz: np.ndarray, params: NetParams) -> dict[str, list[np.ndar
 def collate_graphs(graphs: list[dict], device=None) -> dict[str, list[torch.Tensor]]:
     """Stack per-cloud ``pyramid_graphs`` into batched long tensors (``knn[l] [B,k,n_l]``, ``up[l] [B,n_l]``)."""
     L = len(graphs[0]["knn"])
-    out = {"knn": [], "up": []}
+    out: dict[str, list[torch.Tensor]] = {"knn": [], "up": []}
     for lvl in range(L):
         out["knn"].append(torch.from_numpy(np.stack([g["knn"][lvl] for g in graphs]).astype(np.int64)).to(device))
         out["up"].append(torch.from_numpy(np.stack([g["up"][lvl] for g in graphs]).astype(np.int64)).to(device))
@@ -215,7 +215,7 @@ def pyramid_graphs_torch(xyz: torch.Tensor, params: NetParams) -> dict[str, list
     """``pyramid_graphs`` for a batch ``[B, N, 3]`` on its own device."""
     B, N, _ = xyz.shape
     sizes = level_sizes(N, params.levels, params.level_ratio, params.min_level_points)
-    out = {"knn": [], "up": []}
+    out: dict[str, list[torch.Tensor]] = {"knn": [], "up": []}
     prev = None
     for n in sizes:
         pts = xyz[:, stride_index(N, n, xyz.device)]

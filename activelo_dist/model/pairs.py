@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -110,7 +111,7 @@ def dense_batch(tgt: list[dict], device=None) -> dict:
     """``tgt_dense_xyz/normals [B, M, 3]`` and ``tgt_trees`` of prepared target scans (empty without dense)."""
     if not tgt or any("dense_xyz" not in x for x in tgt):
         return {}
-    out = {
+    out: dict[str, Any] = {
         "tgt_dense_xyz": torch.from_numpy(pad_stack([x["dense_xyz"] for x in tgt])).to(device),
         "tgt_dense_normals": torch.from_numpy(pad_stack([x["dense_normals"] for x in tgt])).to(device),
     }

@@ -73,7 +73,7 @@ def score_pair(
     dense = "dense_xyz" in tgt
 
     def kw(b: int) -> dict:
-        out = {"tgt_dense": [tgt] * b} if dense else {}
+        out: dict[str, object] = {"tgt_dense": [tgt] * b} if dense else {}
         if "planarity" in src:  # invariant to the rigid augmentations
             out["src_planarity"] = np.repeat(np.asarray(src["planarity"])[None], b, 0)
         return out
@@ -167,6 +167,8 @@ class PairScorer:
         if predictor is None:
             from activelo_dist.model.infer import load_checkpoint
 
+            if checkpoint is None:
+                raise ValueError("PairScorer needs a checkpoint or a predictor; got neither")
             model, _ = load_checkpoint(checkpoint)
             predictor = model_predictor(model)
         self.predictor = predictor

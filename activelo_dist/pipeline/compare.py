@@ -96,14 +96,14 @@ def build_table(runs: list[dict]) -> dict:
     for g in groups + ["avg"]:
         kt, kr = _metric_kind(runs, g) if g != "avg" else _metric_kind(runs, groups[0]) if groups else ("t_rel", "r_rel")
         cols += [f"{g}/{kt}", f"{g}/{kr}"]
-    cells: dict[float, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    cells: dict[int, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for run in runs:
         for budget, vals in evaluated_points(run):
             b = round(budget)
             for c in cols:
                 if c in vals:
                     cells[b][run["strategy"]][c].append(vals[c])
-    table = {}
+    table: dict[int, dict[str, dict[str, tuple[float, float, int]]]] = {}  # budget % -> strategy -> column -> (mean, std, n)
     for b in sorted(cells):
         table[b] = {}
         for s, cvals in cells[b].items():

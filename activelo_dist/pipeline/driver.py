@@ -31,7 +31,7 @@ import pyarrow.compute as pc
 from activelo_dist.config import Config, config_to_dict, write_config
 from activelo_dist.core.ais import cost_full, cost_remain, cost_train
 from activelo_dist.data.catalog import read_catalog
-from activelo_dist.errors import ConfigError
+from activelo_dist.errors import ConfigError, StorageError
 from activelo_dist.pipeline.progress import PROGRESS_FILE, ProgressWriter
 from activelo_dist.pipeline.strategies import get_strategy
 
@@ -245,6 +245,12 @@ class ActiveLoop:
                           sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
+    def _trained_checkpoint(self, r: int, phase: str) -> str:
+        """The run state's checkpoint; evaluation and scoring come after a training round."""
+        if self.state.checkpoint is None:
+            raise StorageError(f"{self.state_path}: round {r} {phase}: the run state has no trained checkpoint")
+        return self.state.checkpoint
+
     def evaluate(self, r: int) -> None:
         from activelo_dist.pipeline.evaluate import evaluate_checkpoint
 
@@ -261,7 +267,7 @@ class ActiveLoop:
             res = json.loads((shared / "done.json").read_text())
             out_dir = shared
         else:
-            res = evaluate_checkpoint(self.cfg, st.checkpoint, self.catalog_path, split=self.cfg.evaluation.split,
+            res = evaluate_checkpoint(self.cfg, self._trained_checkpoint(r, "evaluate"), self.catalog_path, split=self.cfg.evaluation.split,
                                       out_dir=out_dir)
             if shared is not None:
                 _publish_dir(out_dir, shared, res)
@@ -295,7 +301,7 @@ class ActiveLoop:
             path.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(shared, path)
         else:
-            table = score_sequences(self.cfg, st.checkpoint, read_catalog(self.catalog_path), remaining, r,
+            table = score_sequences(self.cfg, self._trained_checkpoint(r, "score"), read_catalog(self.catalog_path), remaining, r,
                                     seed=self.seed)
             path = write_scores(table, path)
             if shared is not None:
@@ -596,7 +602,7 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
     cfg.root_path().mkdir(parents=True, exist_ok=True)
     actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
     driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
-    ref = driver.run.remote()
+    ref = driver.run.remote()  # type: ignore[attr-defined]  # ray's stubs type the ActorClass as LoopDriver
     while on_wait is not None and not ray.wait([ref], timeout=0.5)[0]:
         on_wait()
     return ray.get(ref)

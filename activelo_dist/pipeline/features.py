@@ -22,6 +22,7 @@ import math
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -83,7 +84,7 @@ FEATURES_SCHEMA = pa.schema(
 
 def _error_row(row_index: int, sequence_id: str, root: str, message: str, params: FeatureParams) -> dict:
     nan = float("nan")
-    out = {f.name: None for f in FEATURES_SCHEMA}
+    out: dict[str, Any] = {f.name: None for f in FEATURES_SCHEMA}
     out.update(row_index=row_index, sequence_id=sequence_id, root=root, error=message, node_frames=[], theta=[],
                edge_length=[], edge_speed=[], params_hash=params.hash(),
                **{f"param_{k}": v for k, v in params.as_dict().items()})
@@ -158,8 +159,9 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
         # Small blocks so the heavy rows spread over every worker (≥ 4 blocks per worker).
         per_block = rows_per_block or max(1, min(1000, math.ceil(n / (4 * par))))
         blocks = [rows.slice(s, per_block) for s in range(0, n, per_block)]
-        ds = ray.data.from_arrow(blocks)
-        ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",
+        ds: ray.data.Dataset = ray.data.from_arrow(blocks)
+        # ray's stubs take a one-argument UDF; params comes through fn_kwargs
+        ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",  # type: ignore[arg-type]
                             fn_kwargs={"params": p.as_dict()}, num_cpus=1, concurrency=par)
         parts = ray.get(list(ds.to_arrow_refs()))
         out = pa.concat_tables([t.cast(FEATURES_SCHEMA) for t in parts if t.num_rows]) if parts else FEATURES_SCHEMA.empty_table()

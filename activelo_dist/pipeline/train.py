@@ -142,7 +142,7 @@ def train_loop_per_worker(config: dict) -> None:
     elif config.get("init_checkpoint"):
         state = read_checkpoint(config["init_checkpoint"])
     net_params = NetParams.from_dict(state["model_config"] if state else config["model"])
-    model = OdometryNet(**asdict(net_params))
+    model: torch.nn.Module = OdometryNet(**asdict(net_params))  # wrapped (DDP) by prepare_model below
     if state:
         model.load_state_dict(state["model_state"])
     global_epoch = int(state["global_epoch"]) if state else 0
@@ -219,6 +219,7 @@ def train_loop_per_worker(config: dict) -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 save_checkpoint(tmp, model, optimizer, net_params, config["preprocess"], global_epoch, history)
                 ray.train.report(metrics, checkpoint=Checkpoint.from_directory(tmp))
+            assert mlf is not None  # built on rank 0
             mlf.log(metrics, global_epoch)
         else:
             ray.train.report(metrics)
@@ -252,7 +253,7 @@ class _MlflowLogger:
                 logger.warning("MLflow unavailable (%s); training goes on without it", exc)
 
     def log(self, metrics: dict, step: int) -> None:
-        if self.client is None:
+        if self.client is None or self.run_id is None:  # the client exists only with a run id
             return
         from mlflow.entities import Metric
 
@@ -296,7 +297,8 @@ def warm_cache(cache: ScanCache, pair_rows: list[dict], parallel: bool = True) -
     if parallel and len(missing) > 16:
         import ray
 
-        ds = ray.data.from_items(missing).map_batches(_preprocess_batch, fn_kwargs={"cache": cache}, batch_size=16,
+        # ray's stubs take a one-argument UDF; the cache comes through fn_kwargs
+        ds = ray.data.from_items(missing).map_batches(_preprocess_batch, fn_kwargs={"cache": cache}, batch_size=16,  # type: ignore[arg-type]
                                                       num_cpus=1)
         ds.materialize()
     else:

@@ -56,7 +56,8 @@ def _init_loopback_group(backend: str, world_rank: int, world_size: int, port: i
 
 
 class _LoopbackTorchBackend(_TorchBackend):
-    def on_start(self, worker_group, backend_config: TorchConfig):
+    # same signature as ray's _TorchBackend.on_start, which narrows Backend's BackendConfig the same way
+    def on_start(self, worker_group, backend_config: TorchConfig):  # type: ignore[override]
         addr = worker_group.execute_single(0, _worker_address)
         if addr != LOOPBACK:
             return super().on_start(worker_group, backend_config)

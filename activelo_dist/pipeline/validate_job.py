@@ -21,7 +21,7 @@ import numpy as np
 import pyarrow as pa
 
 from activelo_dist.data.catalog import validate_catalog
-from activelo_dist.data.validate import quarantine
+from activelo_dist.data.validate import ScanCheck, quarantine
 
 logger = logging.getLogger(__name__)
 
@@ -30,7 +30,7 @@ MIN_ROWS_FOR_RAY = 2000
 ROWS_PER_BATCH = 256
 
 
-def _check_block(batch: pa.Table, strict: bool, point_columns: int, check_scans: str, sample_size: int) -> pa.Table:
+def _check_block(batch: pa.Table, strict: bool, point_columns: int, check_scans: ScanCheck, sample_size: int) -> pa.Table:
     """Ray Data UDF: catalog rows (+ row_index) → (row_index, ok, reasons JSON)."""
     idx = batch.column("row_index").to_numpy(zero_copy_only=False)
     rows = batch.drop_columns(["row_index"])
@@ -45,7 +45,7 @@ def _check_block(batch: pa.Table, strict: bool, point_columns: int, check_scans:
     })
 
 
-def quarantine_pool(catalog: pa.Table, strict: bool, point_columns: int = 4, check_scans: str = "sample",
+def quarantine_pool(catalog: pa.Table, strict: bool, point_columns: int = 4, check_scans: ScanCheck = "sample",
                     sample_size: int = 8, use_ray: bool | None = None) -> tuple[pa.Table, list[dict]]:
     """``data.validate.quarantine`` with the per-sequence checks on Ray Data workers.
 
@@ -69,8 +69,9 @@ def quarantine_pool(catalog: pa.Table, strict: bool, point_columns: int = 4, che
     par = max(1, int(ray.cluster_resources().get("CPU", 1)))
     per_block = max(1, math.ceil(n / (4 * par)))
     rows = catalog.append_column("row_index", pa.array(np.arange(n, dtype=np.int64)))
-    ds = ray.data.from_arrow([rows.slice(s, per_block) for s in range(0, n, per_block)])
-    ds = ds.map_batches(_check_block, batch_size=min(ROWS_PER_BATCH, per_block), batch_format="pyarrow", num_cpus=1,
+    ds: ray.data.Dataset = ray.data.from_arrow([rows.slice(s, per_block) for s in range(0, n, per_block)])
+    # ray's stubs take a one-argument UDF; the extra arguments come through fn_kwargs
+    ds = ds.map_batches(_check_block, batch_size=min(ROWS_PER_BATCH, per_block), batch_format="pyarrow", num_cpus=1,  # type: ignore[arg-type]
                         fn_kwargs={"strict": False, "point_columns": point_columns, "check_scans": check_scans,
                                    "sample_size": sample_size})
     parts = [t for t in ray.get(list(ds.to_arrow_refs())) if t.num_rows]

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from activelo_dist.cli.common import ConfigOpt, SetOpt, VerboseOpt, load, quiet
 
+if TYPE_CHECKING:  # the CLI imports the config (pydantic, yaml) only when a command runs
+    from activelo_dist.config import Config
+
 METHODS_HELP = "icp-po2po, icp-po2pl, kiss-icp, vgicp"
 
 
-def _outputs(cfg, out: Path | None, poses_out: Path | None, label: str) -> tuple[Path, Path]:
+def _outputs(cfg: Config, out: Path | None, poses_out: Path | None, label: str) -> tuple[Path, Path]:
     """JSON path (default ``<storage.root>/evaluation/<label>.json``) and the pose folder beside it."""
     import re
 
@@ -30,7 +34,7 @@ def _check_outputs(out: Path, command: str, inputs: list, force: bool) -> None:
     check_output(out, command, inputs=inputs, force=force)
 
 
-def _finish(cfg, result: dict, out: Path, command: str) -> None:
+def _finish(cfg: Config, result: dict, out: Path, command: str) -> None:
     from activelo_dist.errors import DataError
     from activelo_dist.pipeline.evaluate import plot_trajectories, render_table, write_result
 

@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from activelo_dist.config import Config
 from activelo_dist.core.selection import (
     Candidates,
     Intervals,
@@ -149,13 +150,13 @@ def pool_rows(catalog: pa.Table, domain: str, source: str) -> pa.Table:
     return pool
 
 
-def _features_path(cfg, out_path: Path, key: str) -> Path:
+def _features_path(cfg: Config, out_path: Path, key: str) -> Path:
     if cfg.itss.features_cache == "root":
         return cfg.root_path() / "features" / key / "features.parquet"
     return out_path.parent / "features.parquet"
 
 
-def load_or_compute_features(cfg, pool: pa.Table, features_path: Path, params: FeatureParams, key: str,
+def load_or_compute_features(cfg: Config, pool: pa.Table, features_path: Path, params: FeatureParams, key: str,
                              use_ray: bool = True) -> tuple[pa.Table, bool]:
     cached = read_cached_features(features_path, key)
     if cached is not None:
@@ -184,7 +185,7 @@ def _quarantine(table: pa.Table, strict: bool) -> tuple[np.ndarray, list[dict]]:
     return ~bad, excluded
 
 
-def _log_mlflow(cfg, params: dict, metrics: dict, artifacts: list[Path]) -> str | None:
+def _log_mlflow(cfg: Config, params: dict, metrics: dict, artifacts: list[Path]) -> str | None:
     if not cfg.tracking.enabled:
         return None
     import mlflow
@@ -207,7 +208,7 @@ def _log_mlflow(cfg, params: dict, metrics: dict, artifacts: list[Path]) -> str 
         return run.info.run_id
 
 
-def run_itss(cfg, catalog_path, u: int | None, out_path, use_ray: bool = True) -> dict:
+def run_itss(cfg: Config, catalog_path: str | Path, u: int | None, out_path: str | Path, use_ray: bool = True) -> dict:
     """Select the initial training set; write ``out_path`` (JSON) and return its content."""
     t_start = time.perf_counter()
     catalog_path = Path(catalog_path)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from activelo_dist.core.trajectory import (
 )
 from activelo_dist.data.kitti import KittiSequence
 from activelo_dist.errors import DataError
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import DataConfig, ITSSConfig
 
 logger = logging.getLogger(__name__)
 
@@ -74,7 +78,7 @@ class FeatureParams:
         return cls(**params)
 
 
-def feature_params_from_config(itss_cfg, data_cfg) -> FeatureParams:
+def feature_params_from_config(itss_cfg: ITSSConfig, data_cfg: DataConfig) -> FeatureParams:
     """Factory: unpack the itss and data config sections into plain parameters."""
     return FeatureParams(
         resample_step_m=itss_cfg.resample_step_m,

@@ -32,11 +32,15 @@ import os
 import uuid
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from activelo_dist.data.kitti import check_sequence_id, read_scan
 from activelo_dist.errors import DataError, StorageError
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import PreprocessingConfig
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +76,7 @@ class PreprocessParams:
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
-def preprocess_params(pre_cfg) -> PreprocessParams:
+def preprocess_params(pre_cfg: PreprocessingConfig) -> PreprocessParams:
     """Factory: the ``preprocessing`` config section -> plain ``PreprocessParams``."""
     return PreprocessParams.from_dict(pre_cfg.model_dump())
 

@@ -18,12 +18,16 @@ collapse to zero to cheat it and need no regulariser.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
 from activelo_dist.model.solver import transform
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import TrainConfig
 
 # Largest distance-matrix block (rows x target points) built at once; bounds memory at 8192 points.
 _NN_BLOCK = 1 << 22
@@ -42,7 +46,7 @@ class LossParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-def loss_params(train_cfg) -> LossParams:
+def loss_params(train_cfg: TrainConfig) -> LossParams:
     """Factory: TrainConfig section -> plain ``LossParams``."""
     return LossParams.from_dict(train_cfg.model_dump())
 

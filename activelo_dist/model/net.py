@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -48,6 +49,9 @@ from torch import nn
 
 from activelo_dist.model.loss import build_trees, nearest_neighbours
 from activelo_dist.model.solver import identity, rotate, solve_point_to_plane, transform
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import ModelConfig
 
 
 @dataclass
@@ -86,12 +90,12 @@ class NetParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-def model_params(model_cfg) -> NetParams:
+def model_params(model_cfg: ModelConfig) -> NetParams:
     """Factory: ModelConfig (pydantic section) -> plain ``NetParams``."""
     return NetParams.from_dict(model_cfg.model_dump())
 
 
-def build_model(model_cfg) -> OdometryNet:
+def build_model(model_cfg: ModelConfig) -> OdometryNet:
     return OdometryNet(**asdict(model_params(model_cfg)))
 
 

@@ -22,7 +22,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -32,6 +32,9 @@ import pyarrow.parquet as pq
 from activelo_dist.data.features_io import FeatureParams, sequence_features
 from activelo_dist.data.kitti import sequence_fingerprint
 from activelo_dist.errors import ActiveLOError, DataError
+
+if TYPE_CHECKING:  # Ray workers import this module; the config comes from the caller
+    from activelo_dist.config import RayConfig
 
 logger = logging.getLogger(__name__)
 
@@ -138,7 +141,7 @@ def _with_row_index(catalog: pa.Table) -> pa.Table:
 
 
 def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = None, *, use_ray: bool = True,
-                     concurrency: int | None = None, ray_cfg=None, rows_per_block: int | None = None) -> pa.Table:
+                     concurrency: int | None = None, ray_cfg: RayConfig | None = None, rows_per_block: int | None = None) -> pa.Table:
     """Features of every catalog row, in catalog order. ``use_ray=False`` runs in this process."""
     p = FeatureParams.from_any(params)
     rows = _with_row_index(catalog)

@@ -8,6 +8,7 @@ class owns ranking, ties (broken by sequence id, so results are reproducible) an
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -15,6 +16,9 @@ import pyarrow.compute as pc
 
 from activelo_dist.core.ais import sequence_score
 from activelo_dist.errors import ConfigError
+
+if TYPE_CHECKING:
+    from activelo_dist.config import AISConfig
 
 
 class Strategy(ABC):
@@ -113,7 +117,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
 }
 
 
-def get_strategy(name: str, ais_cfg=None) -> Strategy:
+def get_strategy(name: str, ais_cfg: AISConfig | None = None) -> Strategy:
     """Factory: unpack the AIS section into plain arguments."""
     if name not in STRATEGIES:
         raise ConfigError(f"strategy.names: unknown strategy {name!r}; choose from {sorted(STRATEGIES)}")

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from activelo_dist.config import Config
+from activelo_dist.config import Config, TrainConfig
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
 from activelo_dist.errors import DataError, StorageError
 from activelo_dist.model.augment import augment_source, perturb
@@ -331,7 +331,7 @@ def _mlflow_run(cfg: Config, run_name: str, mlflow_run_id: str | None) -> str | 
         return None
 
 
-def augment_params(train_cfg) -> dict:
+def augment_params(train_cfg: TrainConfig) -> dict:
     """Factory: the augmentation keys of the ``train`` section (``train_step``'s ``aug``)."""
     keys = ("aug_yaw_deg", "aug_translation_m", "init_perturb_prob", "init_perturb_m", "init_perturb_deg")
     return {k: float(getattr(train_cfg, k)) for k in keys}

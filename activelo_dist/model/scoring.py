@@ -216,7 +216,7 @@ class SequenceScorer(PairScorer):
         self.stride, self.max_pairs = stride, max_pairs
         self.fault_dir = fault_dir
 
-    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:  # type: ignore[override]
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if self.fault_dir:
             _maybe_die(self.fault_dir, [str(s) for s in batch["sequence_id"]])
         return self.score_sequences(batch, self.stride, self.max_pairs)

@@ -267,8 +267,8 @@ class ActiveLoop:
             res = json.loads((shared / "done.json").read_text())
             out_dir = shared
         else:
-            res = evaluate_checkpoint(self.cfg, self._trained_checkpoint(r, "evaluate"), self.catalog_path, split=self.cfg.evaluation.split,
-                                      out_dir=out_dir)
+            res = evaluate_checkpoint(self.cfg, self._trained_checkpoint(r, "evaluate"), self.catalog_path,
+                                      split=self.cfg.evaluation.split, out_dir=out_dir)
             if shared is not None:
                 _publish_dir(out_dir, shared, res)
         wall = time.perf_counter() - t0
@@ -301,8 +301,8 @@ class ActiveLoop:
             path.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(shared, path)
         else:
-            table = score_sequences(self.cfg, self._trained_checkpoint(r, "score"), read_catalog(self.catalog_path), remaining, r,
-                                    seed=self.seed)
+            table = score_sequences(self.cfg, self._trained_checkpoint(r, "score"), read_catalog(self.catalog_path),
+                                    remaining, r, seed=self.seed)
             path = write_scores(table, path)
             if shared is not None:
                 write_scores(table, shared)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from activelo_dist.core.trajectory import (
 )
 from activelo_dist.data.kitti import KittiSequence
 from activelo_dist.errors import DataError
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import DataConfig, ITSSConfig
 
 logger = logging.getLogger(__name__)
 
@@ -65,7 +69,7 @@ class FeatureParams:
     def from_any(cls, params: FeatureParams | dict | None) -> FeatureParams:
         if params is None:
             return cls()
-        if isinstance(params, cls):
+        if isinstance(params, FeatureParams):
             return params
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(params) - names)
@@ -74,7 +78,7 @@ class FeatureParams:
         return cls(**params)
 
 
-def feature_params_from_config(itss_cfg, data_cfg) -> FeatureParams:
+def feature_params_from_config(itss_cfg: ITSSConfig, data_cfg: DataConfig) -> FeatureParams:
     """Factory: unpack the itss and data config sections into plain parameters."""
     return FeatureParams(
         resample_step_m=itss_cfg.resample_step_m,
@@ -110,7 +114,7 @@ def sequence_outliers(seq: KittiSequence, params: FeatureParams) -> dict:
                     f"{seq.scan_path(f)}: frame {f} has no pose ({seq.poses_path} has {len(T_world_lidar)} poses)"
                 )
         # keep only the previous scan: reuse it when this pair starts where the last one ended
-        Q_i = prev_scan if prev_frame == f_i else seq.load_scan(f_i)[:, :3]
+        Q_i = prev_scan if prev_scan is not None and prev_frame == f_i else seq.load_scan(f_i)[:, :3]
         Q_j = seq.load_scan(f_j)[:, :3]
         T_i_j = se3_inverse(T_world_lidar[f_i]) @ T_world_lidar[f_j]  # relative pose, frame j in frame i
         n_out, n_pts = pair_outliers(Q_i, Q_j, T_i_j, params.outlier_eps_m)  # Eq. 6

@@ -18,12 +18,16 @@ collapse to zero to cheat it and need no regulariser.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
 from activelo_dist.model.solver import transform
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import TrainConfig
 
 # Largest distance-matrix block (rows x target points) built at once; bounds memory at 8192 points.
 _NN_BLOCK = 1 << 22
@@ -42,7 +46,7 @@ class LossParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-def loss_params(train_cfg) -> LossParams:
+def loss_params(train_cfg: TrainConfig) -> LossParams:
     """Factory: TrainConfig section -> plain ``LossParams``."""
     return LossParams.from_dict(train_cfg.model_dump())
 
@@ -73,13 +77,14 @@ def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | Non
             dist[b], idx[b] = trees[b].query(q[b], 1)
         return torch.from_numpy(idx).to(query.device), torch.from_numpy(dist).to(query.device)
     rows = max(1, _NN_BLOCK // max(1, m * B))
-    idx, dist = [], []
+    idx_blocks: list[torch.Tensor] = []
+    dist_blocks: list[torch.Tensor] = []
     for s in range(0, n, rows):
         d = torch.cdist(query[:, s : s + rows], ref)  # [B, rows, m]
         v, i = d.min(-1)
-        idx.append(i)
-        dist.append(v)
-    return torch.cat(idx, 1), torch.cat(dist, 1)
+        idx_blocks.append(i)
+        dist_blocks.append(v)
+    return torch.cat(idx_blocks, 1), torch.cat(dist_blocks, 1)
 
 
 def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -48,6 +49,9 @@ from torch import nn
 
 from activelo_dist.model.loss import build_trees, nearest_neighbours
 from activelo_dist.model.solver import identity, rotate, solve_point_to_plane, transform
+
+if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+    from activelo_dist.config import ModelConfig
 
 
 @dataclass
@@ -86,12 +90,12 @@ class NetParams:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
-def model_params(model_cfg) -> NetParams:
+def model_params(model_cfg: ModelConfig) -> NetParams:
     """Factory: ModelConfig (pydantic section) -> plain ``NetParams``."""
     return NetParams.from_dict(model_cfg.model_dump())
 
 
-def build_model(model_cfg) -> OdometryNet:
+def build_model(model_cfg: ModelConfig) -> OdometryNet:
     return OdometryNet(**asdict(model_params(model_cfg)))
 
 
@@ -203,7 +207,7 @@ def pyramid_graphs(xyz: np.ndarray, params: NetParams) -> dict[str, list[np.ndar
 def collate_graphs(graphs: list[dict], device=None) -> dict[str, list[torch.Tensor]]:
     """Stack per-cloud ``pyramid_graphs`` into batched long tensors (``knn[l] [B,k,n_l]``, ``up[l] [B,n_l]``)."""
     L = len(graphs[0]["knn"])
-    out = {"knn": [], "up": []}
+    out: dict[str, list[torch.Tensor]] = {"knn": [], "up": []}
     for lvl in range(L):
         out["knn"].append(torch.from_numpy(np.stack([g["knn"][lvl] for g in graphs]).astype(np.int64)).to(device))
         out["up"].append(torch.from_numpy(np.stack([g["up"][lvl] for g in graphs]).astype(np.int64)).to(device))
@@ -215,7 +219,7 @@ def pyramid_graphs_torch(xyz: torch.Tensor, params: NetParams) -> dict[str, list
     """``pyramid_graphs`` for a batch ``[B, N, 3]`` on its own device."""
     B, N, _ = xyz.shape
     sizes = level_sizes(N, params.levels, params.level_ratio, params.min_level_points)
-    out = {"knn": [], "up": []}
+    out: dict[str, list[torch.Tensor]] = {"knn": [], "up": []}
     prev = None
     for n in sizes:
         pts = xyz[:, stride_index(N, n, xyz.device)]

@@ -73,7 +73,7 @@ def score_pair(
     dense = "dense_xyz" in tgt
 
     def kw(b: int) -> dict:
-        out = {"tgt_dense": [tgt] * b} if dense else {}
+        out: dict[str, object] = {"tgt_dense": [tgt] * b} if dense else {}
         if "planarity" in src:  # invariant to the rigid augmentations
             out["src_planarity"] = np.repeat(np.asarray(src["planarity"])[None], b, 0)
         return out
@@ -167,6 +167,8 @@ class PairScorer:
         if predictor is None:
             from activelo_dist.model.infer import load_checkpoint
 
+            if checkpoint is None:
+                raise ValueError("PairScorer needs a checkpoint or a predictor; got neither")
             model, _ = load_checkpoint(checkpoint)
             predictor = model_predictor(model)
         self.predictor = predictor
@@ -214,7 +216,7 @@ class SequenceScorer(PairScorer):
         self.stride, self.max_pairs = stride, max_pairs
         self.fault_dir = fault_dir
 
-    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:  # type: ignore[override]
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if self.fault_dir:
             _maybe_die(self.fault_dir, [str(s) for s in batch["sequence_id"]])
         return self.score_sequences(batch, self.stride, self.max_pairs)

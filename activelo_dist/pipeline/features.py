@@ -22,6 +22,7 @@ import math
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -31,6 +32,9 @@ import pyarrow.parquet as pq
 from activelo_dist.data.features_io import FeatureParams, sequence_features
 from activelo_dist.data.kitti import sequence_fingerprint
 from activelo_dist.errors import ActiveLOError, DataError
+
+if TYPE_CHECKING:  # Ray workers import this module; the config comes from the caller
+    from activelo_dist.config import RayConfig
 
 logger = logging.getLogger(__name__)
 
@@ -83,7 +87,7 @@ FEATURES_SCHEMA = pa.schema(
 
 def _error_row(row_index: int, sequence_id: str, root: str, message: str, params: FeatureParams) -> dict:
     nan = float("nan")
-    out = {f.name: None for f in FEATURES_SCHEMA}
+    out: dict[str, Any] = {f.name: None for f in FEATURES_SCHEMA}
     out.update(row_index=row_index, sequence_id=sequence_id, root=root, error=message, node_frames=[], theta=[],
                edge_length=[], edge_speed=[], params_hash=params.hash(),
                **{f"param_{k}": v for k, v in params.as_dict().items()})
@@ -137,7 +141,7 @@ def _with_row_index(catalog: pa.Table) -> pa.Table:
 
 
 def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = None, *, use_ray: bool = True,
-                     concurrency: int | None = None, ray_cfg=None, rows_per_block: int | None = None) -> pa.Table:
+                     concurrency: int | None = None, ray_cfg: RayConfig | None = None, rows_per_block: int | None = None) -> pa.Table:
     """Features of every catalog row, in catalog order. ``use_ray=False`` runs in this process."""
     p = FeatureParams.from_any(params)
     rows = _with_row_index(catalog)
@@ -158,8 +162,9 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
         # Small blocks so the heavy rows spread over every worker (≥ 4 blocks per worker).
         per_block = rows_per_block or max(1, min(1000, math.ceil(n / (4 * par))))
         blocks = [rows.slice(s, per_block) for s in range(0, n, per_block)]
-        ds = ray.data.from_arrow(blocks)
-        ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",
+        ds: ray.data.Dataset = ray.data.from_arrow(blocks)
+        # ray's stubs take a one-argument UDF; params comes through fn_kwargs
+        ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",  # type: ignore[arg-type]
                             fn_kwargs={"params": p.as_dict()}, num_cpus=1, concurrency=par)
         parts = ray.get(list(ds.to_arrow_refs()))
         out = pa.concat_tables([t.cast(FEATURES_SCHEMA) for t in parts if t.num_rows]) if parts else FEATURES_SCHEMA.empty_table()

@@ -24,11 +24,11 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
 
+from activelo_dist.config import Config
 from activelo_dist.core.selection import (
     Candidates,
     Intervals,
@@ -46,9 +46,6 @@ from activelo_dist.data.features_io import FeatureParams, feature_params_from_co
 from activelo_dist.data.outputs import write_json
 from activelo_dist.errors import DataError, SelectionError
 from activelo_dist.pipeline.features import cache_key, compute_features, read_cached_features, write_features
-
-if TYPE_CHECKING:
-    from activelo_dist.config import Config
 
 logger = logging.getLogger(__name__)
 
@@ -154,13 +151,13 @@ def pool_rows(catalog: pa.Table, domain: str, source: str) -> pa.Table:
     return pool
 
 
-def _features_path(cfg, out_path: Path, key: str) -> Path:
+def _features_path(cfg: Config, out_path: Path, key: str) -> Path:
     if cfg.itss.features_cache == "root":
         return cfg.root_path() / "features" / key / "features.parquet"
     return out_path.parent / "features.parquet"
 
 
-def load_or_compute_features(cfg, pool: pa.Table, features_path: Path, params: FeatureParams, key: str,
+def load_or_compute_features(cfg: Config, pool: pa.Table, features_path: Path, params: FeatureParams, key: str,
                              use_ray: bool = True) -> tuple[pa.Table, bool]:
     cached = read_cached_features(features_path, key)
     if cached is not None:
@@ -189,7 +186,7 @@ def _quarantine(table: pa.Table, strict: bool) -> tuple[np.ndarray, list[dict]]:
     return ~bad, excluded
 
 
-def _log_mlflow(cfg, params: dict, metrics: dict, artifacts: list[Path]) -> str | None:
+def _log_mlflow(cfg: Config, params: dict, metrics: dict, artifacts: list[Path]) -> str | None:
     if not cfg.tracking.enabled:
         return None
     import mlflow
@@ -221,8 +218,8 @@ class _Scored:
     excluded: list[dict]
     table: pa.Table  # the usable rows with scores
     stats: dict
-    so_iv: object
-    v_iv: object
+    so_iv: Intervals
+    v_iv: Intervals
     so_cell: np.ndarray
     v_cell: np.ndarray
 
@@ -316,7 +313,7 @@ def _result(cfg: Config, sc: _Scored, res, u: int, params: FeatureParams, featur
     }
 
 
-def run_itss(cfg: Config, catalog_path, u: int | None, out_path, use_ray: bool = True) -> dict:
+def run_itss(cfg: Config, catalog_path: str | Path, u: int | None, out_path: str | Path, use_ray: bool = True) -> dict:
     """Select the initial training set; write ``out_path`` (JSON) and return its content."""
     t_start = time.perf_counter()
     catalog_path, out_path = Path(catalog_path), Path(out_path)

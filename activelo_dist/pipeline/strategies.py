@@ -13,6 +13,7 @@ other strategies' scores, each optionally divided by its median; ActiveLO (Eq. 1
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -20,6 +21,9 @@ import pyarrow.compute as pc
 
 from activelo_dist.core.ais import median_normalise
 from activelo_dist.errors import ConfigError
+
+if TYPE_CHECKING:
+    from activelo_dist.config import AISConfig
 
 
 class Strategy(ABC):
@@ -29,7 +33,7 @@ class Strategy(ABC):
     selects_all = False  # the 'full' row: whole pool, no rounds
 
     @abstractmethod
-    def compute_score(self, scores: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    def compute_score(self, scores: dict[str, np.ndarray], rng: np.random.Generator | None) -> np.ndarray:
         """Higher = more worth training on. ``scores`` holds numpy columns of the round's table."""
 
     def rank(self, ids: list[str], scores: dict[str, np.ndarray], rng: np.random.Generator) -> list[str]:
@@ -148,7 +152,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
 }
 
 
-def get_strategy(name: str, ais_cfg=None) -> Strategy:
+def get_strategy(name: str, ais_cfg: AISConfig | None = None) -> Strategy:
     """Factory: unpack the AIS section into plain arguments."""
     if name not in STRATEGIES:
         raise ConfigError(f"strategy.names: unknown strategy {name!r}; choose from {sorted(STRATEGIES)}")

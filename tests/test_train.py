@@ -151,3 +151,15 @@ def test_cli_train_prints_the_checkpoint(ray_local, pool, tmp_path):
     bad = CliRunner().invoke(app, ["train", "--catalog", str(catalog), "--sequences", "zz", "--epochs", "1",
                                    "--set", f"storage.root={tmp_path / 'runs'}"])
     assert bad.exit_code != 0 and "zz" in str(bad.exception)
+
+
+def test_worker_config_is_typed_and_rejects_unknown_keys(tmp_path):
+    from activelo_dist.config import load_config
+    from activelo_dist.pipeline.train import WorkerConfig, loop_config
+
+    cfg = load_config([], [f"storage.root={tmp_path}", "train.seed=7"])
+    wc = loop_config(cfg, 3, None, None)
+    assert wc.seed == 7 and wc.target_epoch == 3 and wc.mlflow_uri is None
+    assert WorkerConfig.from_dict(wc.to_dict()) == wc  # what Ray Train carries to the worker
+    with pytest.raises(TypeError, match="bath_size"):
+        WorkerConfig.from_dict({**wc.to_dict(), "bath_size": 8})

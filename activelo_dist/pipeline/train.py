@@ -27,7 +27,7 @@ import os
 import resource
 import tempfile
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -123,15 +123,16 @@ def _mean_stats(stats: list[dict], weights: list[int]) -> dict:
 # ---------------------------------------------------------------------------------------------
 # worker
 # ---------------------------------------------------------------------------------------------
-def train_loop_per_worker(config: dict) -> None:
+def train_loop_per_worker(raw_config: dict) -> None:
     import ray.train
     import ray.train.torch
     from ray.train import Checkpoint
 
+    config = WorkerConfig.from_dict(raw_config)
     ctx = ray.train.get_context()
     rank, world = ctx.get_world_rank(), ctx.get_world_size()
-    torch.set_num_threads(max(1, int(config["cpus_per_worker"])))
-    torch.manual_seed(int(config["seed"]))
+    torch.set_num_threads(max(1, int(config.cpus_per_worker)))
+    torch.manual_seed(int(config.seed))
 
     # Resume (this run's latest checkpoint) > initial checkpoint (previous round) > fresh model.
     state = None
@@ -139,9 +140,9 @@ def train_loop_per_worker(config: dict) -> None:
     if resumed is not None:
         with resumed.as_directory() as d:
             state = read_checkpoint(d)
-    elif config.get("init_checkpoint"):
-        state = read_checkpoint(config["init_checkpoint"])
-    net_params = NetParams.from_dict(state["model_config"] if state else config["model"])
+    elif config.init_checkpoint:
+        state = read_checkpoint(config.init_checkpoint)
+    net_params = NetParams.from_dict(state["model_config"] if state else config.model)
     model: torch.nn.Module = OdometryNet(**asdict(net_params))  # wrapped (DDP) by prepare_model below
     if state:
         model.load_state_dict(state["model_state"])
@@ -149,22 +150,22 @@ def train_loop_per_worker(config: dict) -> None:
     history = list(state.get("history", [])) if state else []
     model = ray.train.torch.prepare_model(model)
     device = ray.train.torch.get_device()
-    optimizer = make_optimizer(model, config["lr"], config["betas"])
+    optimizer = make_optimizer(model, config.lr, config.betas)
     if state and state.get("optimizer_state"):
         optimizer.load_state_dict(state["optimizer_state"])
     del state
 
-    lp = LossParams.from_dict(config["loss"])
-    cache = ScanCache(config["cache_root"], PreprocessParams.from_dict(config["preprocess"]), config["point_columns"])
-    loader = PairLoader(cache, net_params, config["memory_cache_mb"])
+    lp = LossParams.from_dict(config.loss)
+    cache = ScanCache(config.cache_root, PreprocessParams.from_dict(config.preprocess), config.point_columns)
+    loader = PairLoader(cache, net_params, config.memory_cache_mb)
     shard = ray.train.get_dataset_shard("train")
-    bs = int(config["batch_size"])
-    target = int(config["target_epoch"])
-    mlf = _MlflowLogger(config.get("mlflow_uri"), config.get("mlflow_run_id")) if rank == 0 else None
+    bs = int(config.batch_size)
+    target = int(config.target_epoch)
+    mlf = _MlflowLogger(config.mlflow_uri, config.mlflow_run_id) if rank == 0 else None
 
     columns = None  # this worker's pair rows, read from its Ray Data shard once per run
     while global_epoch < target:
-        lr = lr_for_epoch(global_epoch, config["lr"], config["lr_after"], config["lr_drop_epoch"])
+        lr = lr_for_epoch(global_epoch, config.lr, config.lr_after, config.lr_drop_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
         model.train()
@@ -174,8 +175,8 @@ def train_loop_per_worker(config: dict) -> None:
             columns = _read_shard(shard)
         n_rows = len(columns["root"])
         # Same seed on every rank and resume: the order depends on (seed, global epoch, rank) only.
-        order = np.random.default_rng([int(config["seed"]), global_epoch, rank]).permutation(n_rows)
-        aug_rng = np.random.default_rng([int(config["seed"]), global_epoch, rank, 1])  # augmentations, resumable
+        order = np.random.default_rng([int(config.seed), global_epoch, rank]).permutation(n_rows)
+        aug_rng = np.random.default_rng([int(config.seed), global_epoch, rank, 1])  # augmentations, resumable
         t_compute = 0.0
         stats, sizes = [], []
         for s in range(0, n_rows, bs):
@@ -185,7 +186,7 @@ def train_loop_per_worker(config: dict) -> None:
                 list(columns["T_gt"][idx]), device,
             )
             tc = time.perf_counter()
-            stats.append(train_step(model, optimizer, batch, lp, config.get("augment"), aug_rng))
+            stats.append(train_step(model, optimizer, batch, lp, config.augment, aug_rng))
             t_compute += time.perf_counter() - tc
             sizes.append(len(idx))
         epoch_s = time.perf_counter() - t0
@@ -217,7 +218,7 @@ def train_loop_per_worker(config: dict) -> None:
         history.append({k: v for k, v in metrics.items() if isinstance(v, (int, float))})
         if rank == 0:
             with tempfile.TemporaryDirectory() as tmp:
-                save_checkpoint(tmp, model, optimizer, net_params, config["preprocess"], global_epoch, history)
+                save_checkpoint(tmp, model, optimizer, net_params, config.preprocess, global_epoch, history)
                 ray.train.report(metrics, checkpoint=Checkpoint.from_directory(tmp))
             assert mlf is not None  # built on rank 0
             mlf.log(metrics, global_epoch)
@@ -337,29 +338,64 @@ def augment_params(train_cfg: TrainConfig) -> dict:
     return {k: float(getattr(train_cfg, k)) for k in keys}
 
 
-def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlflow_run_id: str | None) -> dict:
-    """The plain dict the worker builds everything from (picklable, no pydantic objects)."""
+@dataclass(frozen=True)
+class WorkerConfig:
+    """Everything a training worker builds from (plain values: it travels to Ray Train workers).
+
+    Ray Train hands the worker a dict; ``WorkerConfig.from_dict`` turns it back into this type at
+    the start of ``train_loop_per_worker``, so a missing or misspelled key fails there, at once.
+    """
+
+    model: dict
+    loss: dict
+    preprocess: dict
+    cache_root: str | None
+    point_columns: int
+    cpus_per_worker: float
+    batch_size: int
+    lr: float
+    lr_after: float
+    lr_drop_epoch: int
+    betas: list[float]
+    seed: int
+    augment: dict
+    memory_cache_mb: int
+    target_epoch: int
+    init_checkpoint: str | None = None
+    mlflow_uri: str | None = None
+    mlflow_run_id: str | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> WorkerConfig:
+        return cls(**d)
+
+
+def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlflow_run_id: str | None) -> WorkerConfig:
+    """The worker's configuration, from the config sections."""
     cr = cache_root(cfg)
-    return {
-        "model": asdict(model_params(cfg.model)),
-        "loss": asdict(loss_params(cfg.train)),
-        "preprocess": preprocess_params(cfg.preprocessing).to_dict(),
-        "cache_root": None if cr is None else str(cr),
-        "point_columns": cfg.data.point_columns,
-        "cpus_per_worker": cfg.train.cpus_per_worker,
-        "batch_size": cfg.train.batch_size,
-        "lr": cfg.train.lr,
-        "lr_after": cfg.train.lr_after,
-        "lr_drop_epoch": cfg.train.lr_drop_epoch,
-        "betas": list(cfg.train.betas),
-        "seed": cfg.train.seed,
-        "augment": augment_params(cfg.train),
-        "memory_cache_mb": cfg.train.memory_cache_mb,
-        "target_epoch": int(target_epoch),
-        "init_checkpoint": init_checkpoint,
-        "mlflow_uri": cfg.mlflow_uri() if mlflow_run_id else None,
-        "mlflow_run_id": mlflow_run_id,
-    }
+    return WorkerConfig(
+        model=asdict(model_params(cfg.model)),
+        loss=asdict(loss_params(cfg.train)),
+        preprocess=preprocess_params(cfg.preprocessing).to_dict(),
+        cache_root=None if cr is None else str(cr),
+        point_columns=cfg.data.point_columns,
+        cpus_per_worker=cfg.train.cpus_per_worker,
+        batch_size=cfg.train.batch_size,
+        lr=cfg.train.lr,
+        lr_after=cfg.train.lr_after,
+        lr_drop_epoch=cfg.train.lr_drop_epoch,
+        betas=list(cfg.train.betas),
+        seed=cfg.train.seed,
+        augment=augment_params(cfg.train),
+        memory_cache_mb=cfg.train.memory_cache_mb,
+        target_epoch=int(target_epoch),
+        init_checkpoint=init_checkpoint,
+        mlflow_uri=cfg.mlflow_uri() if mlflow_run_id else None,
+        mlflow_run_id=mlflow_run_id,
+    )
 
 
 def train_model(
@@ -410,7 +446,8 @@ def train_model(
     storage.mkdir(parents=True, exist_ok=True)
     trainer = TorchTrainer(
         train_loop_per_worker,
-        train_loop_config=loop_config(cfg, target, None if init_checkpoint is None else str(init_checkpoint), run_id),
+        train_loop_config=loop_config(cfg, target, None if init_checkpoint is None else str(init_checkpoint),
+                                      run_id).to_dict(),
         scaling_config=ScalingConfig(
             num_workers=cfg.train.num_workers,
             use_gpu=cfg.train.use_gpu,

@@ -322,9 +322,10 @@ def _stage_round(cfg, work: Path, n: int) -> dict:
     loop = ActiveLoop(cfg, cfg.catalog_path(), "activelo", 0, run_dir)
     tracker = loop._tracker()
     tracker.start("activelo", 0)
-    loop.state.selected = [{"sequence_id": s, "round": 0, "reason": "itss", "score": sel["scores"][s]}
-                           for s in sel["selected"]]
-    tracker.log_selection(0, loop.state.selected)
+    from activelo_dist.pipeline.driver import SelectionEntry
+
+    loop.state.selected = [SelectionEntry(s, 0, "itss", sel["scores"][s]) for s in sel["selected"]]
+    tracker.log_selection(0, loop.state.selected_json())
     loop._mark("init")
     rec = loop.state.round_record(0)
     rec["scores_path"] = str(work / "scores_round00.parquet")

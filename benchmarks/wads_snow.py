@@ -30,14 +30,15 @@ SNOW = 110
 
 def load_wads(root: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """``[(frame name, xyz [M, 3] float64 (duplicates removed), labels [M] int)]`` in frame order."""
-    velo = root / "sequences" / "36" / "velodyne"
+    from activelo_dist.data.synth.calibration import load_wads as load_wads_as_stored
+
+    names = [f.stem for f in sorted((root / "sequences" / "36" / "velodyne").glob("*.bin"))]
     out = []
-    for f in sorted(velo.glob("*.bin")):
-        pts = np.fromfile(f, dtype=np.float32).reshape(-1, 4)
-        lab = np.fromfile(root / "sequences" / "36" / "labels" / (f.stem + ".label"), dtype=np.uint32) & 0xFFFF
+    for name, (pts, lab) in zip(names, load_wads_as_stored(root), strict=True):
+        lab = lab & 0xFFFF
         _, keep = np.unique(pts[:, :3], axis=0, return_index=True)
         keep = np.sort(keep)
-        out.append((f.stem, pts[keep, :3].astype(np.float64), lab[keep].astype(np.int64)))
+        out.append((name, pts[keep, :3].astype(np.float64), lab[keep].astype(np.int64)))
     return out
 
 

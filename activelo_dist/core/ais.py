@@ -143,10 +143,10 @@ def sequence_score(
     pil = np.asarray(pil_mean, dtype=np.float64)
     if normalise_pil is None:
         normalise_pil = normalise
-    if normalise and len(srl):
-        srl = srl / _positive_median(srl)
-    if normalise_pil and len(pil):
-        pil = pil / _positive_median(pil)
+    if normalise:
+        srl = median_normalise(srl)
+    if normalise_pil:
+        pil = median_normalise(pil)
     return srl_weight * srl + pil_weight * pil
 
 

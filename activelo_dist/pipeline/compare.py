@@ -195,9 +195,10 @@ def render_differences(diffs: list[dict]) -> str:
         return ""
     lines = ["## Paired differences (seeds paired; 95 % t interval; < 0 favours the first)", "",
              "| comparison | budget | column | n | mean | 95 % CI | verdict |", "|---|---|---|---|---|---|---|"]
+    smallest = min(x["budget_a"] for x in diffs)
     for d in diffs:
         name = f"{LABEL.get(d['a'], d['a'])} − {LABEL.get(d['b'], d['b'])}"
-        if d["b"] == "random" and d["budget_a"] == min(x["budget_a"] for x in diffs):
+        if d["b"] == "random" and d["budget_a"] == smallest:
             name += " (ITSS ablation)"
         budget = f"{d['budget_a']}%" + (f" vs {d['budget_b']}%" if d["budget_b"] != d["budget_a"] else "")
         lo, hi = d["ci95"]

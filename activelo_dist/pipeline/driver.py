@@ -241,7 +241,7 @@ class ActiveLoop:
         cfg, st = self.cfg, self.state
         epochs = self.epochs(r)
         ids = st.selected_ids()
-        key = self._training_key(r, epochs)
+        key = self._training_key(r)
         shared = cfg.root_path() / "shared_training" / f"{key}.json"
         t0 = time.perf_counter()
         if cfg.strategy.share_training and shared.is_file():
@@ -283,15 +283,14 @@ class ActiveLoop:
             return sc.epochs_full
         return sc.epochs_init if r == 0 else sc.epochs_round
 
-    def _training_key(self, r: int, epochs: int) -> str:
+    def _training_key(self, r: int) -> str:
         """Identifies a training result: the selection history and schedule up to round r."""
-        st, cfg = self.state, self.cfg
+        st, d = self.state, config_to_dict(self.cfg)
         history = [sorted(s.sequence_id for s in st.selected if s.round <= k) for k in range(r + 1)]
         sched = [self.epochs(k) for k in range(r + 1)]
         blob = json.dumps({"h": history, "e": sched, "seed": self.train_cfg.train.seed, "full": self.strategy.selects_all,
-                           "model": config_to_dict(cfg)["model"], "train": config_to_dict(cfg)["train"],
-                           "pre": config_to_dict(cfg)["preprocessing"], "cat": str(self.catalog_path)},
-                          sort_keys=True)
+                           "model": d["model"], "train": d["train"], "pre": d["preprocessing"],
+                           "cat": str(self.catalog_path)}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def _trained_checkpoint(self, r: int, phase: str) -> str:
@@ -310,7 +309,7 @@ class ActiveLoop:
         key = st.round_record(r).get("training_key")
         shared = None
         if self.cfg.strategy.share_training and key:
-            shared = self.cfg.root_path() / "shared_training" / f"eval-{key}-{self._eval_key()}"
+            shared = self.cfg.root_path() / "shared_training" / f"eval-{key}-{evaluation_key(self.cfg, self.catalog_path)}"
         if shared is not None and (shared / "done.json").is_file():
             logger.info("[%s] round %d: reusing the evaluation of training %s", st.run_name, r, key)
             res = json.loads((shared / "done.json").read_text())
@@ -365,11 +364,6 @@ class ActiveLoop:
         tracker.log_round(r, {"wall_score_s": wall, **self._cost_metrics(r)})
         tracker.log_artifact(path, f"round{r:02d}")
         self._mark(Step.SCORE.at(r))
-
-    def _eval_key(self) -> str:
-        blob = json.dumps({"evaluation": config_to_dict(self.cfg)["evaluation"], "cat": str(self.catalog_path)},
-                          sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()[:8]
 
     def _shared_scores_path(self, r: int, remaining: pa.Array) -> Path | None:
         """Where scores of this model, seed and remaining pool are shared (None: not shared)."""
@@ -466,6 +460,12 @@ class ActiveLoop:
         }
 
 
+def evaluation_key(cfg: Config, catalog_path: Path) -> str:
+    """Identifies an evaluation's inputs beside the predictor: the catalog and the evaluation settings."""
+    blob = json.dumps({"ev": config_to_dict(cfg)["evaluation"], "cat": str(catalog_path)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:10]
+
+
 def _publish_dir(src: Path, dst: Path, res: dict) -> None:
     """Copy an evaluation folder to its shared place, ``done.json`` (the result) last."""
     import shutil
@@ -552,15 +552,12 @@ def run_baselines(cfg: Config, catalog_path: Path, progress: ProgressWriter | No
 
     Results are kept under ``<storage.root>/baselines/`` keyed by the catalog and the evaluation
     settings, so a resumed or repeated job reuses them; each is logged as one MLflow run."""
-    from activelo_dist.data.baselines import check_method
     from activelo_dist.pipeline.evaluate import evaluate_baseline, write_result
     from activelo_dist.pipeline.tracking import log_baseline
 
     out = []
-    ev = config_to_dict(cfg)["evaluation"]
-    key = hashlib.sha256(json.dumps({"ev": ev, "cat": str(catalog_path)}, sort_keys=True).encode()).hexdigest()[:10]
-    for method in cfg.evaluation.baselines:
-        check_method(method)
+    key = evaluation_key(cfg, catalog_path)
+    for method in cfg.evaluation.baselines:  # names checked by run_active_loop before any work
         path = cfg.root_path() / "baselines" / f"{method}-{key}.json"
         if path.is_file():
             res = json.loads(path.read_text())

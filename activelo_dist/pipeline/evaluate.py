@@ -20,6 +20,7 @@ import logging
 import os
 import re
 import time
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import ClassVar
@@ -69,16 +70,16 @@ def _load_model(path: str):
 
 
 @dataclass(frozen=True)
-class Predictor:
+class Predictor(ABC):
     """Something that gives the poses of a sequence: a trained net, a classical baseline, pose files."""
 
     label: str
     point_columns: int = 4
     kind: ClassVar[str] = "base"
 
+    @abstractmethod
     def predict(self, root: str, sequence_id: str) -> np.ndarray:
         """``T_world_lidar [n_scans, 4, 4]`` of one sequence."""
-        raise NotImplementedError
 
     def params(self) -> dict:
         """What the result JSON records of this predictor (every field but the label)."""

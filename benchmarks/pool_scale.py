@@ -245,10 +245,10 @@ def _stage_selection(cfg, work: Path, n: int) -> dict:
     cpu0, t0 = _cpu_s(), time.perf_counter()
     res = run_itss(cfg, cfg.catalog_path(), cfg.itss.u, work / "itss" / "selection.json", use_ray=True)
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
-    if not res["features_reused"]:
+    if not res.features_reused:
         raise RuntimeError("selection stage recomputed the features (cache key mismatch)")
-    return {"wall_s": wall, "driver_cpu_s": cpu, "selected": len(res["selected"]), "pool_size": res["pool_size"],
-            "solve_s": res["solve_seconds"]}
+    return {"wall_s": wall, "driver_cpu_s": cpu, "selected": len(res.selected), "pool_size": res.pool_size,
+            "solve_s": res.solve_seconds}
 
 
 def _checkpoint(cfg, work: Path) -> Path:

@@ -155,16 +155,16 @@ def ray_run(cfg, catalog, ids, epochs: int, workers: int, name: str) -> dict:
     t0 = time.perf_counter()
     res = train_model(cfg, catalog, ids, epochs, None, run_name=name)
     wall = time.perf_counter() - t0
-    steady = res["history"][1:]
-    starts = [h["epoch_start_time"] for h in res["history"]]
+    steady = res.history[1:]
+    starts = [h["epoch_start_time"] for h in res.history]
     return {
         # epochs 2..n-1 from start to start: includes the checkpoint write and ray.train.report
-        "pairs_per_s": float(sum(h["pairs"] for h in res["history"][1:-1]) / (starts[-1] - starts[1])),
+        "pairs_per_s": float(sum(h["pairs"] for h in res.history[1:-1]) / (starts[-1] - starts[1])),
         "pairs_per_s_loop_only": float(np.mean([h["pairs"] / h["epoch_s"] for h in steady])),
         "compute_pairs_per_s_per_worker": float(np.mean([h["compute_pairs_per_s"] for h in steady])),
         "wall_s": wall,
-        "peak_rss_mb_per_worker": float(max(h["maxrss_mb"] for h in res["history"])),
-        "loss_last": float(res["loss"]),
+        "peak_rss_mb_per_worker": float(max(h["maxrss_mb"] for h in res.history)),
+        "loss_last": float(res.loss),
     }
 
 

@@ -18,6 +18,10 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from activelo_dist.pipeline.entry import parse_ids, unselected_pool_ids  # noqa: E402  (the shared entry layer)
+
+__all__ = ["emit", "job_parser", "load_checked_config", "parse_ids", "run_job", "unselected_pool_ids"]
+
 
 def job_parser(description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=description)
@@ -30,12 +34,9 @@ def job_parser(description: str) -> argparse.ArgumentParser:
 
 def load_checked_config(args: argparse.Namespace):
     """Defaults ← --config files ← --set; then preflight (storage and MLflow usable)."""
-    from activelo_dist.config import load_config
-    from activelo_dist.pipeline.preflight import preflight
+    from activelo_dist.pipeline.entry import load_config_checked
 
-    cfg = load_config(args.config, args.overrides)
-    preflight(cfg)
-    return cfg
+    return load_config_checked(args.config, args.overrides)
 
 
 def emit(summary: dict) -> None:
@@ -44,28 +45,17 @@ def emit(summary: dict) -> None:
 
 
 def run_job(main: Callable[[list[str] | None], dict], argv: list[str] | None = None) -> int:
-    """Run ``main``; a known error (ActiveLOError) becomes one line on stderr and exit code 1."""
-    from activelo_dist.errors import ActiveLOError
+    """Run ``main``; a known failure becomes the same one line on stderr as the ``activelo``
+    commands print (``pipeline.entry.error_line``) and exit code 1; a bug keeps its traceback."""
+    from activelo_dist.pipeline.entry import error_line
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         emit(main(argv))
-    except ActiveLOError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
+    except Exception as exc:
+        line = error_line(exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr, flush=True)
         return 1
     return 0
-
-
-def unselected_pool_ids(catalog_path: str, state_path: str | None) -> list[str]:
-    """Pool sequences of the catalog minus those a run state (``state.json``) already selected."""
-    from activelo_dist.data.catalog import Catalog
-    from activelo_dist.errors import DataError
-
-    ids = Catalog.read(catalog_path).pool().ids()
-    if not state_path:
-        return ids
-    try:
-        selected = {s["sequence_id"] for s in json.loads(Path(state_path).read_text())["selected"]}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise DataError(f"{state_path}: not a readable run state with a 'selected' list ({exc})") from None
-    return [i for i in ids if i not in selected]

@@ -2,7 +2,7 @@
 
 import sys
 
-from _common import job_parser, load_checked_config, run_job, unselected_pool_ids
+from _common import job_parser, load_checked_config, parse_ids, run_job, unselected_pool_ids
 
 
 def main(argv=None) -> dict:
@@ -18,7 +18,7 @@ def main(argv=None) -> dict:
     from activelo_dist.pipeline.scoring import score_pool
 
     catalog = args.catalog or str(cfg.catalog_path())
-    ids = [s for s in args.sequences.split(",") if s] or unselected_pool_ids(catalog, args.state)
+    ids = parse_ids(args.sequences) or unselected_pool_ids(catalog, args.state)
     table = score_pool(cfg, args.checkpoint, catalog, ids, args.round_idx, args.out)
     return {"scores": args.out, "n_sequences": table.num_rows, "round": args.round_idx}
 

@@ -15,7 +15,7 @@ def main(argv=None) -> dict:
     from activelo_dist.pipeline.itss import run_itss
 
     u = cfg.itss.u if args.u is None else args.u
-    return run_itss(cfg, args.catalog or str(cfg.catalog_path()), u, args.out)
+    return run_itss(cfg, args.catalog or str(cfg.catalog_path()), u, args.out).to_json()
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from activelo_dist.data.features_io import FeatureParams
 from activelo_dist.data.kitti import write_scan, write_sequence_meta
 from activelo_dist.errors import DataError, SelectionError
 from activelo_dist.pipeline.features import FEATURES_SCHEMA, compute_features
-from activelo_dist.pipeline.itss import add_pool_scores, run_itss
+from activelo_dist.pipeline.itss import ItssResult, add_pool_scores, run_itss
 
 
 def _path(corners, step):
@@ -146,22 +146,26 @@ def test_run_itss_writes_json_caches_features_and_logs_to_mlflow(pool, tmp_path)
     out = tmp_path / "sel" / "selection.json"
     res = run_itss(cfg, cat, 3, out, use_ray=False)
     on_disk = json.loads(out.read_text())
-    assert on_disk["selected"] == res["selected"] and len(res["selected"]) == 3
+    assert on_disk["selected"] == res.selected and len(res.selected) == 3
     assert {"selected", "objective", "status", "u", "intervals"} <= set(on_disk)
     assert on_disk["status"] == "optimal" and on_disk["u"] == 3
-    assert set(res["selected"]) <= set(SHAPES)  # never the snowy or the test sequence
-    assert res["pool_size"] == 6
+    assert ItssResult.from_json(on_disk) == res  # the typed result is the file, both ways
+    assert res.to_json() == {k: v for k, v in on_disk.items() if k != "written_by"}  # + the writer mark
+    with pytest.raises(DataError, match="not an ITSS selection"):
+        ItssResult.from_json({"selected": []}, out)
+    assert set(res.selected) <= set(SHAPES)  # never the snowy or the test sequence
+    assert res.pool_size == 6
     # every interval covered
-    assert {s["so_interval"] for s in res["sequences"]} == {0, 1}
-    assert {s["v_interval"] for s in res["sequences"]} == {0, 1}
-    feats = pq.read_table(res["features_path"])
+    assert {s["so_interval"] for s in res.sequences} == {0, 1}
+    assert {s["v_interval"] for s in res.sequences} == {0, 1}
+    feats = pq.read_table(res.features_path)
     for col in ("F_var", "F_impor", "score", "s_o", "v_mean", "theta_std", "selected", "param_window_m"):
         assert col in feats.column_names
-    assert sorted(np.asarray(feats.column("sequence_id"))[feats.column("selected").to_numpy(zero_copy_only=False)]) == sorted(res["selected"])
+    assert sorted(np.asarray(feats.column("sequence_id"))[feats.column("selected").to_numpy(zero_copy_only=False)]) == sorted(res.selected)
     # the objective is the plain MILP's on the same table
     c = feats.column("score").to_numpy()
     a, b = feats.column("so_interval").to_numpy(), feats.column("v_interval").to_numpy()
-    assert res["objective"] == pytest.approx(select_plain_milp(c, a, b, 3).objective)
+    assert res.objective == pytest.approx(select_plain_milp(c, a, b, 3).objective)
     # MLflow: a run named itss with the params, metrics and both artifacts
     import mlflow
 
@@ -169,14 +173,14 @@ def test_run_itss_writes_json_caches_features_and_logs_to_mlflow(pool, tmp_path)
     runs = mlflow.search_runs(experiment_names=[cfg.tracking.experiment], output_format="list")
     assert [r.info.run_name for r in runs] == ["itss"]
     run = runs[0]
-    assert run.data.params["itss.u_requested"] == "3" and run.data.metrics["objective"] == pytest.approx(res["objective"])
+    assert run.data.params["itss.u_requested"] == "3" and run.data.metrics["objective"] == pytest.approx(res.objective)
     arts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
     assert {"selection.json", "features.parquet"} <= arts
     # second call reuses the cache; a parameter change recomputes
     cfg2 = _cfg(tmp_path, "tracking.enabled=false")
-    assert run_itss(cfg2, cat, 3, out, use_ray=False)["features_reused"] is True
+    assert run_itss(cfg2, cat, 3, out, use_ray=False).features_reused is True
     cfg3 = _cfg(tmp_path, "tracking.enabled=false", "itss.window_m=30")
-    assert run_itss(cfg3, cat, 3, out, use_ray=False)["features_reused"] is False
+    assert run_itss(cfg3, cat, 3, out, use_ray=False).features_reused is False
 
 
 def test_run_itss_quarantines_sequences_without_scans_and_strict_fails(pool, tmp_path):
@@ -192,8 +196,8 @@ def test_run_itss_quarantines_sequences_without_scans_and_strict_fails(pool, tmp
     cat2 = tmp_path / "cat2.parquet"
     write_catalog(make_catalog(rows), cat2)
     res = run_itss(_cfg(tmp_path, "tracking.enabled=false"), cat2, 2, tmp_path / "s.json", use_ray=False)
-    assert [e["sequence_id"] for e in res["excluded"]] == ["one_scan"] and "s_o" in res["excluded"][0]["reason"]
-    assert "one_scan" not in res["selected"]
+    assert [e["sequence_id"] for e in res.excluded] == ["one_scan"] and "s_o" in res.excluded[0]["reason"]
+    assert "one_scan" not in res.selected
     with pytest.raises(DataError, match="one_scan"):
         run_itss(_cfg(tmp_path, "tracking.enabled=false", "data.strict=true"), cat2, 2, tmp_path / "s2.json", use_ray=False)
 
@@ -207,10 +211,10 @@ def test_run_itss_errors_and_budget(pool, tmp_path):
         run_itss(_cfg(tmp_path, "tracking.enabled=false", "itss.domain=desert"), cat, 2, tmp_path / "b.json", use_ray=False)
     res = run_itss(_cfg(tmp_path, "tracking.enabled=false", "itss.budget_kind=metres", "itss.budget=900"), cat, None,
                    tmp_path / "c.json", use_ray=False)
-    feats = pq.read_table(res["features_path"]).to_pydict()
+    feats = pq.read_table(res.features_path).to_pydict()
     length = dict(zip(feats["sequence_id"], feats["length_m"], strict=True))
-    assert sum(length[s] for s in res["selected"]) <= 900 + 1e-6
-    assert res["method"] == "knapsack" and res["gap"] is not None and res["gap"] <= 1e-3
+    assert sum(length[s] for s in res.selected) <= 900 + 1e-6
+    assert res.method == "knapsack" and res.gap is not None and res.gap <= 1e-3
 
 
 def test_cli_itss(pool, tmp_path):

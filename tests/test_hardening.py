@@ -17,6 +17,7 @@ import pytest
 
 from activelo_dist.data.kitti import load_poses_file, read_scan, write_poses_file, write_scan
 from activelo_dist.errors import ConfigError, DataError, StorageError
+from activelo_dist.pipeline.itss import ItssResult
 from tests.helpers import TINY_LOOP_CONFIG
 
 REPO = Path(__file__).resolve().parents[1]
@@ -114,7 +115,7 @@ def test_row1_our_checkpoints_with_numpy_history_still_load(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # 2: caches see file content
 # ---------------------------------------------------------------------------------------------
-def _itss(cfg_root: Path, catalog: Path, out: Path) -> dict:
+def _itss(cfg_root: Path, catalog: Path, out: Path) -> ItssResult:
     from activelo_dist.config import load_config
     from activelo_dist.pipeline.itss import run_itss
 
@@ -122,8 +123,8 @@ def _itss(cfg_root: Path, catalog: Path, out: Path) -> dict:
     return run_itss(cfg, catalog, 1, out, use_ray=False)
 
 
-def _feature(res: dict, sid: str, col: str) -> float:
-    t = pq.read_table(res["features_path"]).to_pydict()
+def _feature(res: ItssResult, sid: str, col: str) -> float:
+    t = pq.read_table(res.features_path).to_pydict()
     return t[col][t["sequence_id"].index(sid)]
 
 
@@ -135,10 +136,10 @@ def test_row2_edited_pose_file_and_fixed_scan_are_recomputed(tiny_pool, tmp_path
     good = scan.read_bytes()
     scan.write_bytes(good[:-6])  # truncated
     r1 = _itss(tmp_path / "r", cat, out)
-    assert "clear001" in [e["sequence_id"] for e in r1["excluded"]]
+    assert "clear001" in [e["sequence_id"] for e in r1.excluded]
     scan.write_bytes(good)  # fixed: same name, new content
     r2 = _itss(tmp_path / "r", cat, out)
-    assert not r2["features_reused"] and r2["excluded"] == []
+    assert not r2.features_reused and r2.excluded == []
     v_old = _feature(r2, "clear000", "v_mean")
     # tripled translations in a pose file: a new v_mean, not the cached one
     pose_file = root / "poses" / "clear000.txt"
@@ -146,10 +147,10 @@ def test_row2_edited_pose_file_and_fixed_scan_are_recomputed(tiny_pool, tmp_path
     T[:, :3, 3] *= 3.0
     write_poses_file(pose_file, T)
     r3 = _itss(tmp_path / "r", cat, out)
-    assert not r3["features_reused"]
+    assert not r3.features_reused
     assert _feature(r3, "clear000", "v_mean") > 2.0 * v_old  # speeds scale with the translations
     # unchanged files: the cache is reused
-    assert _itss(tmp_path / "r", cat, out)["features_reused"]
+    assert _itss(tmp_path / "r", cat, out).features_reused
 
 
 def test_row2_preprocessing_cache_recomputes_an_edited_scan(tmp_path):

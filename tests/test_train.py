@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -12,6 +13,7 @@ from activelo_dist.config import load_config
 from activelo_dist.core.se3 import euler_to_rotation, make_se3, se3_inverse, transform_points
 from activelo_dist.data.catalog import make_catalog, sequence_row_from_disk, write_catalog
 from activelo_dist.data.kitti import write_scan, write_sequence_meta
+from activelo_dist.errors import DataError
 from activelo_dist.model.infer import load_checkpoint, predict_pairs, read_checkpoint
 from activelo_dist.pipeline.train import lr_for_epoch
 
@@ -71,32 +73,32 @@ def test_train_continue_and_mlflow(ray_local, pool, tmp_path):
     _, catalog = pool
     cfg = _cfg(tmp_path)
     r1 = train_model(cfg, catalog, ["a", "b"], epochs=2, init_checkpoint=None, run_name="r0")
-    assert r1["global_epoch"] == 2 and r1["pairs"] == 16 and len(r1["history"]) == 2
-    assert [h["lr"] for h in r1["history"]] == [1e-3, 1e-3]
-    assert all(np.isfinite(h["loss"]) and h["pairs"] == 16 for h in r1["history"]) and np.isfinite(r1["loss"])
-    assert r1["checkpoint"].startswith(str(tmp_path / "runs" / "ray_results" / "r0"))
-    ck1 = read_checkpoint(r1["checkpoint"])
+    assert r1.global_epoch == 2 and r1.pairs == 16 and len(r1.history) == 2
+    assert [h["lr"] for h in r1.history] == [1e-3, 1e-3]
+    assert all(np.isfinite(h["loss"]) and h["pairs"] == 16 for h in r1.history) and np.isfinite(r1.loss)
+    assert r1.checkpoint.startswith(str(tmp_path / "runs" / "ray_results" / "r0"))
+    ck1 = read_checkpoint(r1.checkpoint)
     assert {"model_state", "model_config", "preprocess", "optimizer_state", "global_epoch"} <= set(ck1)
     assert ck1["preprocess"]["n_points"] == 128 and ck1["model_config"]["levels"] == 2
     # Scans were preprocessed once into the shared cache under the storage root.
     assert len(list((tmp_path / "runs" / "cache").rglob("*.npz"))) == 2 * N_FRAMES
 
     # Next round: continue weights, optimizer and the global epoch (lr drops at global epoch 2).
-    r2 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=r1["checkpoint"], run_name="r1",
-                     mlflow_run_id=r1["mlflow_run_id"])
-    assert r2["global_epoch"] == 3 and r2["pairs"] == 8
-    assert [h["lr"] for h in r2["history"]] == [1e-4] and [h["global_epoch"] for h in r2["history"]] == [3]
-    ck2 = read_checkpoint(r2["checkpoint"])
+    r2 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=r1.checkpoint, run_name="r1",
+                     mlflow_run_id=r1.mlflow_run_id)
+    assert r2.global_epoch == 3 and r2.pairs == 8
+    assert [h["lr"] for h in r2.history] == [1e-4] and [h["global_epoch"] for h in r2.history] == [3]
+    ck2 = read_checkpoint(r2.checkpoint)
     steps = [int(v["step"]) for v in ck2["optimizer_state"]["state"].values()]
     assert set(steps) == {2 * 4 + 2}  # 2 epochs x 4 batches, then 1 epoch x 2 batches: Adam went on
     assert any(not torch.equal(ck1["model_state"][k], ck2["model_state"][k]) for k in ck1["model_state"])
 
     # One MLflow run, a step per global epoch.
-    hist = MlflowClient(tracking_uri=cfg.mlflow_uri()).get_metric_history(r1["mlflow_run_id"], "train/loss")
+    hist = MlflowClient(tracking_uri=cfg.mlflow_uri()).get_metric_history(r1.mlflow_run_id, "train/loss")
     assert sorted(m.step for m in hist) == [1, 2, 3]
-    assert [m.value for m in sorted(hist, key=lambda m: m.step)] == pytest.approx([h["loss"] for h in r1["history"] + r2["history"]])
+    assert [m.value for m in sorted(hist, key=lambda m: m.step)] == pytest.approx([h["loss"] for h in r1.history + r2.history])
 
-    model, meta = load_checkpoint(r2["checkpoint"])
+    model, meta = load_checkpoint(r2.checkpoint)
     T = predict_pairs(model, np.random.default_rng(0).normal(0, 5, (1, 128, 3)), np.random.default_rng(1).normal(0, 5, (1, 128, 3)))
     np.testing.assert_allclose(np.linalg.det(T[:, :3, :3]), 1.0, atol=1e-9)
 
@@ -111,8 +113,8 @@ def test_same_run_name_resumes(ray_local, pool, tmp_path):
     cfg = _cfg(tmp_path, "tracking.enabled=false")
     r1 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=None, run_name="once")
     r2 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=None, run_name="once")
-    assert r1["global_epoch"] == r2["global_epoch"] == 1 and r2["history"][-1]["global_epoch"] == 1
-    a, b = read_checkpoint(r1["checkpoint"]), read_checkpoint(r2["checkpoint"])
+    assert r1.global_epoch == r2.global_epoch == 1 and r2.history[-1]["global_epoch"] == 1
+    a, b = read_checkpoint(r1.checkpoint), read_checkpoint(r2.checkpoint)
     assert all(torch.equal(a["model_state"][k], b["model_state"][k]) for k in a["model_state"])
 
 
@@ -124,8 +126,8 @@ def test_two_workers_ddp(ray_local, pool, tmp_path):
     _, catalog = pool
     cfg = _cfg(tmp_path, "train.num_workers=2", "train.cpus_per_worker=0.5", "tracking.enabled=false")
     res = train_model(cfg, catalog, ["a", "b"], epochs=1, init_checkpoint=None, run_name="ddp")
-    assert res["global_epoch"] == 1 and res["mlflow_run_id"] is None
-    h = res["history"][0]
+    assert res.global_epoch == 1 and res.mlflow_run_id is None
+    h = res.history[0]
     assert h["pairs"] == 16  # both shards together (8 + 8)
     assert np.isfinite(h["loss"]) and h["maxrss_mb"] > 0
 
@@ -163,3 +165,24 @@ def test_worker_config_is_typed_and_rejects_unknown_keys(tmp_path):
     assert WorkerConfig.from_dict(wc.to_dict()) == wc  # what Ray Train carries to the worker
     with pytest.raises(TypeError, match="bath_size"):
         WorkerConfig.from_dict({**wc.to_dict(), "bath_size": 8})
+
+
+def test_epoch_statistics_combine_by_name_weighted_by_pairs():
+    """DDP workers' epochs as one (what every rank computes from the gathered statistics): a
+    metric is weighted by the pairs of the workers that report it, never matched by position."""
+    from activelo_dist.pipeline.train import EpochStats, TrainResult, combine_epoch_stats
+
+    a = EpochStats({"loss": 1.0, "t_err_m": 0.2}, pairs=3, epoch_s=2.0)
+    b = EpochStats({"loss": 3.0, "weight_mean": 0.5}, pairs=1, epoch_s=4.0)
+    e = combine_epoch_stats([a, b])
+    assert e.pairs == 4 and e.epoch_s == pytest.approx(3.0)
+    assert e.metrics == pytest.approx({"loss": 1.5, "t_err_m": 0.2, "weight_mean": 0.5})
+    one = combine_epoch_stats([a])
+    assert (one.pairs, one.epoch_s) == (3, 2.0) and one.metrics == pytest.approx(a.metrics)
+    with pytest.raises(ValueError):
+        combine_epoch_stats([])
+    # the training result round-trips through the driver's shared JSON, and a wrong file is named
+    r = TrainResult("ck", 3, 0.5, 16, 1.0, [{"global_epoch": 3, "loss": 0.5}], None, "r1")
+    assert TrainResult.from_json(json.loads(json.dumps(r.to_json()))) == r
+    with pytest.raises(DataError, match="x.json: not a training result"):
+        TrainResult.from_json({"checkpoint": "ck"}, "x.json")

@@ -61,7 +61,7 @@ def test_worker_killed_mid_run_resumes_from_checkpoint(ray_local, pool, tmp_path
     assert "exc" not in result, repr(result.get("exc"))
     res = result["res"]
     # the round completed: every epoch done, from one continuous model (global epoch counter)
-    assert res["global_epoch"] == epochs
+    assert res.global_epoch == epochs
     assert not psutil.pid_exists(killed.pid) or killed.status() == psutil.STATUS_ZOMBIE
     # the model's record holds every epoch exactly once: nothing lost, nothing repeated
-    assert [h["global_epoch"] for h in res["history"]] == list(range(1, epochs + 1))
+    assert [h["global_epoch"] for h in res.history] == list(range(1, epochs + 1))

@@ -9,6 +9,7 @@ import sys
 import typer
 
 from activelo_dist.errors import ActiveLOError
+from activelo_dist.pipeline.entry import error_line
 
 app = typer.Typer(
     help="activelo-dist: active training set selection (ITSS + AIS) for deep LiDAR odometry on Ray.",
@@ -34,13 +35,6 @@ for _name in _COMMAND_MODULES:
     importlib.import_module(_name).register(app, data_app)
 
 
-def _oserror_line(exc: OSError) -> str:
-    """``PermissionError: [Errno 13] …: 'x'`` → ``x: permission denied``: the file and what was wrong."""
-    name = exc.filename if exc.filename is not None else ""
-    what = exc.strerror.lower() if exc.strerror else str(exc)
-    return f"{name}: {what}" if name else what
-
-
 def main() -> None:
     from activelo_dist.redact import RedactingFormatter, redact
 
@@ -49,15 +43,8 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, handlers=[handler])
     try:
         app()
-    except ActiveLOError as exc:
-        cause = getattr(exc, "cause", None)  # a RayTaskError: the error raised inside the task/actor
-        typer.echo(f"error: {redact(cause if isinstance(cause, ActiveLOError) else exc)}", err=True)
-        sys.exit(1)
-    except OSError as exc:  # permission denied, a directory where a file was expected, disk full, …
-        typer.echo(f"error: {redact(_oserror_line(exc))}", err=True)
-        sys.exit(1)
-    except UnicodeError as exc:
-        typer.echo(f"error: {redact(' '.join(str(exc).split()))} (a file is not UTF-8 text)", err=True)
+    except (ActiveLOError, OSError, UnicodeError) as exc:  # known failures: one line (entry.error_line)
+        typer.echo(error_line(exc), err=True)
         sys.exit(1)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)

@@ -35,8 +35,8 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         preflight(cfg)
         with quiet(cfg.root_path(), "itss", verbose, "itss: features per sequence, then the exact selection"):
             res = run_itss(cfg, catalog_path, u, out, use_ray=not local)
-        gap = f", gap {res['gap']:.2e}" if res.get("gap") is not None else ""
-        typer.echo(f"selected {res['selected']} (objective {res['objective']:.4f}, {res['status']}{gap}) "
-                   f"from {res['pool_size']} sequences; excluded {len(res['excluded'])}")
-        typer.echo(f"s_o intervals {res['intervals']['s_o']['ranges']}; v_mean intervals {res['intervals']['v_mean']['ranges']}")
-        typer.echo(f"wrote {out} and {res['features_path']}")
+        gap = f", gap {res.gap:.2e}" if res.gap is not None else ""
+        typer.echo(f"selected {res.selected} (objective {res.objective:.4f}, {res.status}{gap}) "
+                   f"from {res.pool_size} sequences; excluded {len(res.excluded)}")
+        typer.echo(f"s_o intervals {res.intervals['s_o']['ranges']}; v_mean intervals {res.intervals['v_mean']['ranges']}")
+        typer.echo(f"wrote {out} and {res.features_path}")

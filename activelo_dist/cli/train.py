@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from activelo_dist.cli.common import ConfigOpt, SetOpt, VerboseOpt, load, quiet
+from activelo_dist.errors import ConfigError
 
 
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
@@ -24,35 +25,22 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         set_: list[str] = SetOpt,
     ) -> None:
         """Train (DDP over train.num_workers) and print the checkpoint directory it wrote."""
-        import hashlib
-        import json
-
-        from activelo_dist.data.catalog import Catalog
-        from activelo_dist.errors import ConfigError
-        from activelo_dist.model.infer import read_checkpoint
+        from activelo_dist.pipeline.entry import training_ids, training_run_name
         from activelo_dist.pipeline.train import train_model
 
         cfg = load(config, set_)
         catalog_path = Path(catalog) if catalog else cfg.catalog_path()
-        if sequences.strip():
-            ids = [s.strip() for s in sequences.split(",") if s.strip()]
-        else:
-            ids = Catalog.read(catalog_path).pool().ids()
-        if not ids:
-            raise ConfigError(f"{catalog_path}: no sequences to train on (--sequences empty and no pool rows)")
+        ids = training_ids(catalog_path, sequences)
         if epochs < 1:
             raise ConfigError(f"--epochs must be >= 1, got {epochs}")
-        if not name:
-            start = int(read_checkpoint(init).get("global_epoch", 0)) if init else 0
-            h = hashlib.sha1(json.dumps([sorted(ids), str(init or "")]).encode()).hexdigest()[:8]
-            name = f"train-{h}-e{start + epochs}"
+        name = name or training_run_name(ids, init, epochs)
         with quiet(cfg.root_path(), "train", verbose,
                    f"train: {len(ids)} sequences, {epochs} epochs on {cfg.train.num_workers} Ray Train worker(s)"):
             res = train_model(cfg, catalog_path, ids, epochs, str(init) if init else None, run_name=name)
-        last = res["history"][-1] if res["history"] else {}
+        last = res.history[-1] if res.history else {}
         extra = "".join(f", {k} {last[k]:.3f}" for k in ("t_err_m", "r_err_deg") if k in last)
         typer.echo(
-            f"trained {len(ids)} sequences ({res['pairs']} pairs) to global epoch {res['global_epoch']} "
-            f"in {res['wall_s']:.1f} s: loss {res['loss']:.4f}{extra}"
+            f"trained {len(ids)} sequences ({res.pairs} pairs) to global epoch {res.global_epoch} "
+            f"in {res.wall_s:.1f} s: loss {res.loss:.4f}{extra}"
         )
-        typer.echo(res["checkpoint"])
+        typer.echo(res.checkpoint)

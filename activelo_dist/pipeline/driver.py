@@ -216,7 +216,7 @@ class ActiveLoop:
         cfg, st = self.cfg, self.state
         if self.strategy.selects_all:
             chosen, reason = self.pool_ids.to_pylist(), "full pool"
-            scores = [None] * len(chosen)
+            scores: list[float | None] = [None] * len(chosen)
         elif not self.strategy.init_from_itss:
             rng = self._rng("init", 0)
             idx = rng.choice(self.n_pool, size=min(cfg.itss.u, self.n_pool), replace=False)
@@ -228,15 +228,14 @@ class ActiveLoop:
             self._phase(0, "itss", f"select u={cfg.itss.u} of {self.n_pool}")
             out = self.cfg.root_path() / "itss" / "selection.json"
             sel = run_itss(cfg, self.catalog_path, cfg.itss.u, out)
-            chosen, reason = list(sel["selected"]), "itss"
-            per = sel.get("scores") or {}
-            scores = [per.get(s) for s in chosen]
+            chosen, reason = list(sel.selected), "itss"
+            scores = [sel.scores.get(s) for s in chosen]
         st.selected = [SelectionEntry(s, 0, reason, sc) for s, sc in zip(chosen, scores, strict=True)]
         self._tracker().log_selection(0, st.selected_json())
         self._mark(Step.INIT.at())
 
     def train(self, r: int) -> None:
-        from activelo_dist.pipeline.train import train_model
+        from activelo_dist.pipeline.train import TrainResult, train_model
 
         cfg, st = self.cfg, self.state
         epochs = self.epochs(r)
@@ -245,7 +244,7 @@ class ActiveLoop:
         shared = cfg.root_path() / "shared_training" / f"{key}.json"
         t0 = time.perf_counter()
         if cfg.strategy.share_training and shared.is_file():
-            res = json.loads(shared.read_text())
+            res = TrainResult.from_json(json.loads(shared.read_text()), shared)
             logger.info("[%s] round %d: reusing training %s (same selection and schedule)", st.run_name, r, key)
             reused = True
         else:
@@ -255,21 +254,20 @@ class ActiveLoop:
                                      epoch_from=st.global_epoch, epoch_to=st.global_epoch + epochs)
             res = train_model(self.train_cfg, self.catalog_path, ids, epochs, st.checkpoint,
                               run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
-            res = {k: v for k, v in res.items() if k != "history"} | {"history": res.get("history", [])}
             if cfg.strategy.share_training:
                 shared.parent.mkdir(parents=True, exist_ok=True)
                 tmp = shared.with_name(shared.name + ".tmp")
-                tmp.write_text(json.dumps(res, default=float))
+                tmp.write_text(json.dumps(res.to_json(), default=float))
                 os.replace(tmp, shared)
             reused = False
         wall = time.perf_counter() - t0
-        st.checkpoint = str(res["checkpoint"])
-        st.global_epoch = int(res["global_epoch"])
+        st.checkpoint = res.checkpoint
+        st.global_epoch = res.global_epoch
         st.costs["sequence_epochs"] += len(ids) * epochs
-        st.costs["pairs_trained"] += int(res.get("pairs", 0)) * epochs
+        st.costs["pairs_trained"] += res.pairs * epochs
         rec = st.round_record(r)
         rec.update(n_selected=len(ids), budget_pct=self.budget_pct(), epochs=epochs,
-                   train_loss=float(res.get("loss", float("nan"))), training_reused=reused,
+                   train_loss=res.loss, training_reused=reused,
                    training_key=key)
         rec["wall_s"]["train"] = wall
         self._tracker().log_round(r, {"train_loss": rec["train_loss"], "budget_pct": rec["budget_pct"],

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -273,48 +273,100 @@ def _feature_table(sc: _Scored, selected: np.ndarray) -> pa.Table:
     return out_table
 
 
+@dataclass
+class ItssResult:
+    """The ITSS selection: ``activelo itss``'s JSON, what the driver reads, what a job prints.
+
+    ``to_json``/``from_json`` keep the file's keys (``mlflow_run_id`` only once a run is logged).
+    """
+
+    selected: list[str]
+    objective: float
+    status: str
+    u: int
+    method: str
+    budget_kind: str
+    budget: float | None
+    bound: float | None
+    gap: float | None
+    pool_size: int
+    excluded: list[dict]
+    intervals: dict
+    n_variables: int
+    n_fixed: int
+    n_candidates: int
+    solve_seconds: float
+    lambdas: list[float]
+    normalisation: str
+    normalisation_stats: dict
+    feature_params: dict
+    features_path: str
+    features_reused: bool
+    catalog: str
+    scores: dict[str, float]  # the selected sequences' Eq. 10 scores
+    sequences: list[dict]  # per selected sequence: score, F_var, F_impor, s_o, v_mean, cells
+    seconds: float = 0.0
+    mlflow_run_id: str | None = None
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        if d["mlflow_run_id"] is None:
+            del d["mlflow_run_id"]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict, source: str | Path = "") -> ItssResult:
+        names = [f.name for f in fields(cls)]
+        required = [f.name for f in fields(cls) if f.default is MISSING]
+        missing = [k for k in required if k not in d]
+        if missing:
+            raise DataError(f"{source or 'ITSS selection'}: not an ITSS selection (missing {missing})")
+        return cls(**{k: d[k] for k in names if k in d})
+
+
 def _result(cfg: Config, sc: _Scored, res, u: int, params: FeatureParams, features_path: Path, reused: bool,
-            catalog_path: Path) -> dict:
-    """The selection JSON (``activelo itss``'s output and what the driver reads)."""
+            catalog_path: Path) -> ItssResult:
+    """The selection (``activelo itss``'s output and what the driver reads)."""
     it, table, score = cfg.itss, sc.table, sc.score
     ids = table.column("sequence_id").to_pylist()
-    return {
-        "selected": [ids[i] for i in res.selected],
-        "objective": res.objective,
-        "status": res.status,
-        "u": u if it.budget_kind == "sequences" else len(res.selected),
-        "method": res.method,
-        "budget_kind": it.budget_kind,
-        "budget": it.budget if it.budget_kind != "sequences" else None,
-        "bound": res.bound,
-        "gap": res.gap,
-        "pool_size": int(table.num_rows),
-        "excluded": sc.excluded,
-        "intervals": {"kind": it.interval_kind, "s_o": sc.so_iv.as_dict(), "v_mean": sc.v_iv.as_dict()},
-        "n_variables": res.n_variables,
-        "n_fixed": res.n_fixed,
-        "n_candidates": res.n_candidates,
-        "solve_seconds": res.solve_time_s,
-        "lambdas": list(it.lambdas),
-        "normalisation": it.normalisation,
-        "normalisation_stats": sc.stats,
-        "feature_params": params.as_dict(),
-        "features_path": str(features_path),
-        "features_reused": reused,
-        "catalog": str(catalog_path),
-        "scores": {ids[i]: float(score[i]) for i in res.selected},
-        "sequences": [
+    return ItssResult(
+        selected=[ids[i] for i in res.selected],
+        objective=res.objective,
+        status=res.status,
+        u=u if it.budget_kind == "sequences" else len(res.selected),
+        method=res.method,
+        budget_kind=it.budget_kind,
+        budget=it.budget if it.budget_kind != "sequences" else None,
+        bound=res.bound,
+        gap=res.gap,
+        pool_size=int(table.num_rows),
+        excluded=sc.excluded,
+        intervals={"kind": it.interval_kind, "s_o": sc.so_iv.as_dict(), "v_mean": sc.v_iv.as_dict()},
+        n_variables=res.n_variables,
+        n_fixed=res.n_fixed,
+        n_candidates=res.n_candidates,
+        solve_seconds=res.solve_time_s,
+        lambdas=list(it.lambdas),
+        normalisation=it.normalisation,
+        normalisation_stats=sc.stats,
+        feature_params=params.as_dict(),
+        features_path=str(features_path),
+        features_reused=reused,
+        catalog=str(catalog_path),
+        scores={ids[i]: float(score[i]) for i in res.selected},
+        sequences=[
             {"sequence_id": ids[i], "score": float(score[i]), "F_var": float(_col(table, "F_var")[i]),
              "F_impor": float(_col(table, "F_impor")[i]), "s_o": float(_col(table, "s_o")[i]),
              "v_mean": float(_col(table, "v_mean")[i]), "so_interval": int(sc.so_cell[i]),
              "v_interval": int(sc.v_cell[i])}
             for i in res.selected
         ],
-    }
+    )
 
 
-def run_itss(cfg: Config, catalog_path: str | Path, u: int | None, out_path: str | Path, use_ray: bool = True) -> dict:
-    """Select the initial training set; write ``out_path`` (JSON) and return its content."""
+def run_itss(cfg: Config, catalog_path: str | Path, u: int | None, out_path: str | Path,
+             use_ray: bool = True) -> ItssResult:
+    """Select the initial training set; write ``out_path`` (JSON) and return it."""
     t_start = time.perf_counter()
     catalog_path, out_path = Path(catalog_path), Path(out_path)
     it = cfg.itss
@@ -329,18 +381,18 @@ def run_itss(cfg: Config, catalog_path: str | Path, u: int | None, out_path: str
     write_features(_feature_table(sc, res.selected), features_path, key,
                    {"normalisation_stats": sc.stats, "lambdas": list(it.lambdas), "normalisation": it.normalisation})
     result = _result(cfg, sc, res, u, params, features_path, reused, catalog_path)
-    result["seconds"] = time.perf_counter() - t_start
-    write_json(out_path, result, "activelo itss")  # the selection is on disk before MLflow is tried
+    result.seconds = time.perf_counter() - t_start
+    write_json(out_path, result.to_json(), "activelo itss")  # the selection is on disk before MLflow is tried
 
     mlflow_params = {f"itss.{k}": v for k, v in it.model_dump(mode="json").items()}
     mlflow_params.update({"itss.u_requested": u, "features.params_hash": params.hash(), "features.key": key,
                           "catalog": str(catalog_path)})
-    metrics = {"objective": res.objective, "n_selected": len(result["selected"]), "pool_size": sc.table.num_rows,
+    metrics = {"objective": res.objective, "n_selected": len(result.selected), "pool_size": sc.table.num_rows,
                "n_excluded": len(sc.excluded), "solve_seconds": res.solve_time_s, "gap": res.gap}
     run_id = _log_mlflow(cfg, mlflow_params, metrics, [out_path, features_path])
     if run_id:
-        result["mlflow_run_id"] = run_id
-        write_json(out_path, result, "activelo itss")
-    logger.info("ITSS selected %s (objective %.4f, %s) from %d sequences", result["selected"], res.objective,
+        result.mlflow_run_id = run_id
+        write_json(out_path, result.to_json(), "activelo itss")
+    logger.info("ITSS selected %s (objective %.4f, %s) from %d sequences", result.selected, res.objective,
                 res.status, sc.table.num_rows)
     return result

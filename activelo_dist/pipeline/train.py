@@ -27,7 +27,7 @@ import os
 import resource
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -120,6 +120,29 @@ def _mean_stats(stats: list[dict], weights: list[int]) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class EpochStats:
+    """One worker's epoch: its pair-weighted mean metrics, its pair count, its epoch time."""
+
+    metrics: dict[str, float]
+    pairs: int
+    epoch_s: float
+
+
+def combine_epoch_stats(per_worker: list[EpochStats]) -> EpochStats:
+    """The workers' epochs as one: each metric weighted by the pairs of the workers that report
+    it, the pairs summed, the epoch time averaged over workers."""
+    if not per_worker:
+        raise ValueError("combine_epoch_stats: no worker statistics")
+    keys = sorted(set().union(*(w.metrics for w in per_worker)))
+    metrics = {}
+    for k in keys:
+        have = [w for w in per_worker if k in w.metrics]
+        metrics[k] = float(sum(w.metrics[k] * w.pairs for w in have) / max(1, sum(w.pairs for w in have)))
+    return EpochStats(metrics, int(sum(w.pairs for w in per_worker)),
+                      float(sum(w.epoch_s for w in per_worker) / len(per_worker)))
+
+
 # ---------------------------------------------------------------------------------------------
 # worker
 # ---------------------------------------------------------------------------------------------
@@ -193,15 +216,13 @@ def train_loop_per_worker(raw_config: dict) -> None:
         global_epoch += 1
         m = _mean_stats(stats, sizes)
         n_pairs = int(sum(sizes))
-        if world > 1:  # average over workers, sum the pairs
+        if world > 1:  # every worker's statistics, by name, combined on each
             import torch.distributed as dist
 
-            keys = sorted(m)
-            t = torch.tensor([m[k] * n_pairs for k in keys] + [n_pairs, epoch_s], dtype=torch.float64)
-            dist.all_reduce(t)
-            n_tot = int(t[len(keys)])
-            m = {k: float(t[i] / max(1, n_tot)) for i, k in enumerate(keys)}
-            n_pairs, epoch_s = n_tot, float(t[len(keys) + 1]) / world
+            gathered: list = [None] * world
+            dist.all_gather_object(gathered, EpochStats(m, n_pairs, epoch_s))
+            e = combine_epoch_stats(gathered)
+            m, n_pairs, epoch_s = e.metrics, e.pairs, e.epoch_s
         metrics = {
             "global_epoch": global_epoch,
             "epoch_start_time": t_wall,
@@ -398,6 +419,33 @@ def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlf
     )
 
 
+@dataclass(frozen=True)
+class TrainResult:
+    """What ``train_model`` returns; the driver shares it between runs as
+    ``shared_training/<key>.json`` (``to_json``/``from_json``, the same keys)."""
+
+    checkpoint: str  # the directory holding model.pt
+    global_epoch: int
+    loss: float  # the last epoch's mean loss (NaN when no epoch ran)
+    pairs: int  # training pairs per epoch
+    wall_s: float
+    history: list[dict]  # this call's epochs (per-epoch metrics)
+    mlflow_run_id: str | None
+    run_name: str
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict, source: str | Path = "") -> TrainResult:
+        names = [f.name for f in fields(cls)]
+        missing = [k for k in names if k not in d]
+        if missing:
+            raise DataError(f"{source or 'training result'}: not a training result (missing {missing})")
+        return cls(str(d["checkpoint"]), int(d["global_epoch"]), float(d["loss"]), int(d["pairs"]), float(d["wall_s"]),
+                   list(d["history"]), d["mlflow_run_id"], str(d["run_name"]))
+
+
 def train_model(
     cfg: Config,
     catalog_path: str | Path,
@@ -406,12 +454,11 @@ def train_model(
     init_checkpoint: str | None,
     run_name: str,
     mlflow_run_id: str | None = None,
-) -> dict:
+) -> TrainResult:
     """Train ``epochs`` more epochs on the pairs of ``sequence_ids`` (continuing ``init_checkpoint``).
 
-    Returns ``{"checkpoint": dir with model.pt, "global_epoch", "loss", "pairs", "wall_s", "history"
-    (this call's epochs), "mlflow_run_id", "run_name"}``. Running again with the same ``run_name``
-    resumes that run from its latest checkpoint up to the same target epoch.
+    Running again with the same ``run_name`` resumes that run from its latest checkpoint up to
+    the same target epoch.
     """
     import ray
     from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
@@ -474,13 +521,13 @@ def train_model(
         ckpt_dir = result.checkpoint.path
     ckpt = read_checkpoint(ckpt_dir)
     hist = [h for h in ckpt.get("history", []) if h.get("global_epoch", 0) > init_epoch]
-    return {
-        "checkpoint": str(ckpt_dir),
-        "global_epoch": int(ckpt["global_epoch"]),
-        "loss": float(hist[-1]["loss"]) if hist else float("nan"),
-        "pairs": len(rows),
-        "wall_s": time.perf_counter() - t0,
-        "history": hist,
-        "mlflow_run_id": run_id,
-        "run_name": run_name,
-    }
+    return TrainResult(
+        checkpoint=str(ckpt_dir),
+        global_epoch=int(ckpt["global_epoch"]),
+        loss=float(hist[-1]["loss"]) if hist else float("nan"),
+        pairs=len(rows),
+        wall_s=time.perf_counter() - t0,
+        history=hist,
+        mlflow_run_id=run_id,
+        run_name=run_name,
+    )

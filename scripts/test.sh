@@ -12,7 +12,7 @@ case "${1:-}" in
   --all) tier=all; shift ;;
   --slow) tier=slow; shift ;;
 esac
-run() { python -m pytest -q --timeout=900 "$@"; }
+run() { python -m pytest -q --timeout=900 --durations=15 "$@"; }  # the 15 slowest tests, for keeping the suite short
 case "$tier" in
   fast) run -m "not slow" "$@" ;;
   slow) run -m slow "$@" ;;

@@ -21,15 +21,14 @@ if TYPE_CHECKING:
     from activelo_dist.config import Config
 
 
-def load_config_checked(config_files: Sequence[str | Path], overrides: Sequence[str], check: bool = True) -> Config:
-    """Defaults ← ``config_files`` (later win) ← ``overrides``; with ``check``, preflight (storage
-    writable, MLflow store usable) so a bad setting fails before any work starts."""
+def load_config_checked(config_files: Sequence[str | Path], overrides: Sequence[str]) -> Config:
+    """Defaults ← ``config_files`` (later win) ← ``overrides``, then preflight (storage writable,
+    MLflow store usable) so a bad setting fails before any work starts."""
     from activelo_dist.config import load_config
     from activelo_dist.pipeline.preflight import preflight
 
     cfg = load_config([str(p) for p in config_files], list(overrides))
-    if check:
-        preflight(cfg)
+    preflight(cfg)
     return cfg
 
 

@@ -107,6 +107,26 @@ def voxel_downsample(xyz: np.ndarray, voxel_size_m: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(voxel_size_m).points)
 
 
+def _neighbourhood_covariance(cloud: np.ndarray, query: np.ndarray, idx: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``[n, 3, 3]`` covariance of each query's valid neighbours ``cloud[idx[i, valid[i]]]``.
+
+    Accumulated over the valid (query, neighbour) pairs only (``bincount``), not over the padded
+    ``[n, k, 3]`` block: a 1 m radius on a 0.3 m voxel cloud keeps ~9 of the 30 requested
+    neighbours, so this does a third of the work of the dense form and none of its temporaries.
+    Offsets are taken from the query point (its neighbourhood is local: no cancellation).
+    """
+    n = len(query)
+    rows, cols = np.nonzero(valid)
+    d = cloud[idx[rows, cols]] - query[rows]  # [P, 3]
+    cnt = np.maximum(np.bincount(rows, minlength=n), 1).astype(np.float64)
+    mean = np.stack([np.bincount(rows, d[:, a], n) for a in range(3)], 1) / cnt[:, None]
+    cov = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = np.bincount(rows, d[:, a] * d[:, b], n) / cnt - mean[:, a] * mean[:, b]
+    return cov
+
+
 def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_nn: int,
                      return_planarity: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """PCA normals at ``query [n, 3]`` from the neighbourhood in ``cloud [M, 3]`` (the ``max_nn``
@@ -127,12 +147,7 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     dist = dist.reshape(len(query), k)
     idx = idx.reshape(len(query), k)
     valid = np.isfinite(dist)  # missing neighbours come back as inf / index len(cloud)
-    nb = cloud[np.where(valid, idx, 0)]  # [n, k, 3]
-    w = valid[..., None].astype(np.float64)
-    cnt = np.maximum(w.sum(1), 1.0)  # [n, 1]
-    mean = (nb * w).sum(1) / cnt
-    c = (nb - mean[:, None]) * w
-    cov = np.einsum("nki,nkj->nij", c, c) / cnt[..., None]
+    cov = _neighbourhood_covariance(cloud, query, idx, valid)
     evals, evecs = np.linalg.eigh(cov)
     n = evecs[:, :, 0]  # eigenvector of the smallest eigenvalue
     n = np.where(((n * query).sum(1) > 0)[:, None], -n, n)  # towards the origin: n . (0 - p) > 0

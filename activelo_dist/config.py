@@ -222,7 +222,9 @@ class AISConfig(Section):
     # CPUs reserved per scoring actor (torch runs one thread per actor); below 1 leaves room
     # for the light stages around the actor pool on a 2-CPU machine.
     cpus_per_actor: float = Field(0.9, gt=0)
-    batch_size: int = Field(4, ge=1)
+    # Frame pairs per forward batch of a scoring actor (each pair adds 1 + n_augmentations
+    # inputs); a pair's score is the same in any batch, larger batches share the per-op cost.
+    batch_size: int = Field(16, ge=1)
 
 
 class StrategyConfig(Section):
@@ -252,6 +254,9 @@ class EvaluationConfig(Section):
     ray_min_sequences: int = Field(4, ge=1)
     cpus_per_sequence: float = Field(1.0, gt=0)
     batch_size: int = Field(8, ge=1)  # inference batch of frame pairs
+    # A net's test sequences run this many at a time in lockstep (pair k of each in one forward
+    # batch; the same poses, bit for bit); 1 = one sequence at a time.
+    lockstep_sequences: int = Field(16, ge=1)
     # Classical baselines `activelo run` evaluates once on the test split for Table I's classical
     # rows (names as for `activelo baseline`; empty = none).
     baselines: list[str] = []

@@ -266,23 +266,25 @@ def _checkpoint(cfg, work: Path) -> Path:
     return ckpt
 
 
-def _scan_work_per_sequence(cfg, ckpt: Path, catalog, k: int = 12) -> float:
+def _scan_work_per_sequence(cfg, ckpt: Path, catalog, k: int = 32) -> float:
     """CPU seconds of pure scoring work per sequence, in this process (no Ray, no disk cache; torch
-    runs one thread, so process time is the work even when other jobs share the cores)."""
+    runs one thread, so process time is the work even when other jobs share the cores). The
+    sequences come in batches of the job's size (``rows_per_batch``), as an actor gets them."""
     from activelo_dist.model.scoring import SequenceScorer
-    from activelo_dist.pipeline.scoring import scorer_kwargs
+    from activelo_dist.pipeline.features import rows_per_batch
+    from activelo_dist.pipeline.scoring import PAIRS_PER_BATCH, scorer_kwargs
 
     kw = scorer_kwargs(cfg, str(ckpt), 0, 0)
     kw["cache_root"] = None
     scorer = SequenceScorer(**kw, stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
-    sub = catalog.slice(0, k + 2).select(["root", "sequence_id"]).to_pydict()
-    rows = [{c: np.asarray(v[i:i + 1]) for c, v in sub.items()} for i in range(len(sub["root"]))]
-    for r in rows[:2]:  # warm-up (torch, open3d)
-        scorer(r)
+    per_batch = rows_per_batch(catalog, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, PAIRS_PER_BATCH)
+    warm = min(per_batch, 2)
+    sub = catalog.slice(0, k + warm).select(["root", "sequence_id"]).to_pydict()
+    scorer({c: np.asarray(v[:warm]) for c, v in sub.items()})  # warm-up (torch, open3d)
     t0 = time.process_time()
-    for r in rows[2:]:
-        scorer(r)
-    return (time.process_time() - t0) / max(1, len(rows) - 2)
+    for s in range(warm, len(sub["root"]), per_batch):
+        scorer({c: np.asarray(v[s:s + per_batch]) for c, v in sub.items()})
+    return (time.process_time() - t0) / max(1, len(sub["root"]) - warm)
 
 
 def _stage_scoring(cfg, work: Path, n: int) -> dict:

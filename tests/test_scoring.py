@@ -138,6 +138,32 @@ def test_srl_ranks_heavy_snow_above_clear_copy(snow_pair_pool, net_checkpoint, t
     assert srl["copy_snow"] > 1.1 * srl["copy_clear"], srl
 
 
+def test_batched_scores_equal_one_pair_at_a_time(snow_pair_pool, net_checkpoint, tmp_path):
+    """Pairs of both sequences share forward batches (7 pairs: chunks straddle the sequences);
+    every pair's statistics equal, bit for bit, those of the pair scored alone."""
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.model.scoring import SequenceScorer, expand_pairs
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+
+    root, cat = snow_pair_pool
+    rows = read_catalog(cat).select(["root", "sequence_id"]).to_pydict()
+    batch = {k: np.asarray(v) for k, v in rows.items()}
+    out = {}
+    for per_forward in (1, 7):
+        kw = {**scorer_kwargs(_cfg(tmp_path), str(net_checkpoint), 0, 0), "pairs_per_forward": per_forward}
+        scorer = SequenceScorer(**kw)
+        pairs = [p for sid in batch["sequence_id"] for p in expand_pairs(str(root), str(sid))]
+        out[per_forward] = (scorer.score_pair_rows({k: np.asarray([p[k] for p in pairs]) for k in pairs[0]}),
+                            scorer(batch))
+    (pairs1, seq1), (pairs7, seq7) = out[1], out[7]
+    assert len(pairs1["srl"]) == 18
+    for key in ("srl", "pil", "var_r", "var_t", "pred_t_m"):
+        assert np.array_equal(pairs1[key], pairs7[key]), key
+    for key in ("srl", "pil", "var_r", "var_t", "n_pairs"):
+        assert np.array_equal(seq1[key], seq7[key]), key
+    assert len(set(np.round(pairs1["pil"], 12))) > 9  # real, differing per-pair values
+
+
 @pytest.mark.ray
 def test_scores_identical_with_one_and_two_actors(ray_local, snow_pair_pool, net_checkpoint, tmp_path):
     from activelo_dist.data.catalog import read_catalog

@@ -1,9 +1,10 @@
 """AIS scoring of frame pairs with a trained model (the torch side of Eq. 11-16).
 
-``PairScorer`` holds the model once and scores rows of frame pairs. Each pair is scored on its
-own (one forward batch of 1 + c inputs: the original pair and its c augmentations) with
-augmentations seeded by (seed, round, sequence, pair), so a pair's score does not depend on the
-batch it arrived in, on the number of workers or on the order of batches.
+``PairScorer`` holds the model once and scores rows of frame pairs, ``pairs_per_forward`` pairs
+at a time: one forward batch of the original pairs, one of their c augmentations each. The
+net's work is per pair (its own k-d tree, solves and stopping), and augmentations are seeded by
+(seed, round, sequence, pair), so a pair's score does not depend on the batch it arrived in, on
+the number of workers or on the order of batches (tested bit for bit).
 """
 
 from __future__ import annotations
@@ -67,45 +68,84 @@ def score_pair(
     params: ScoreParams,
 ) -> dict:
     """SRL and PIL of one pair. ``src`` is frame j = i+1, ``tgt`` frame i (dicts with xyz, normals)."""
-    rng = pair_seed(params.seed, params.round_idx, sequence_id, pair_index)
-    src_xyz, src_n = np.asarray(src["xyz"], np.float64), np.asarray(src["normals"], np.float64)
-    tgt_xyz, tgt_n = np.asarray(tgt["xyz"], np.float64), np.asarray(tgt["normals"], np.float64)
-    dense = "dense_xyz" in tgt
+    return score_pairs(predictor, [(src, tgt, sequence_id, pair_index)], params)[0]
 
-    def kw(b: int) -> dict:
-        out: dict[str, object] = {"tgt_dense": [tgt] * b} if dense else {}
-        if "planarity" in src:  # invariant to the rigid augmentations
-            out["src_planarity"] = np.repeat(np.asarray(src["planarity"])[None], b, 0)
+
+def _uniform(items: list[tuple[dict, dict, str, int]]) -> bool:
+    """The pairs can share one forward batch: same point counts, dense targets and planarity for all."""
+    s0, t0 = items[0][0], items[0][1]
+    shape = (np.shape(s0["xyz"]), np.shape(t0["xyz"]), "dense_xyz" in t0, "planarity" in s0)
+    return all((np.shape(s["xyz"]), np.shape(t["xyz"]), "dense_xyz" in t, "planarity" in s) == shape for s, t, _, _ in items)
+
+
+def score_pairs(
+    predictor: Predictor,
+    items: list[tuple[dict, dict, str, int]],
+    params: ScoreParams,
+) -> list[dict]:
+    """SRL and PIL of several pairs ``(src, tgt, sequence_id, pair_index)``, in two forward batches.
+
+    The net's computation is per pair (per-pair k-d trees, solves and dense-iteration stops), so a
+    pair's score is the same in any batch (tested bit for bit against one pair at a time); the
+    batch only shares the per-operation cost, which dominates at a few hundred points a scan
+    (a pair alone ~5x the per-pair time of 16 together on one CPU thread).
+    """
+    if not items:
+        return []
+    if len(items) > 1 and not _uniform(items):
+        return [row for it in items for row in score_pairs(predictor, [it], params)]
+    G = len(items)
+    srcs, tgts = [it[0] for it in items], [it[1] for it in items]
+    src_xyz = np.stack([np.asarray(s["xyz"], np.float64) for s in srcs])  # [G, N, 3]
+    src_n = np.stack([np.asarray(s["normals"], np.float64) for s in srcs])
+    tgt_xyz = np.stack([np.asarray(t["xyz"], np.float64) for t in tgts])
+    tgt_n = np.stack([np.asarray(t["normals"], np.float64) for t in tgts])
+    dense = "dense_xyz" in tgts[0]
+    planarity = np.stack([np.asarray(s["planarity"]) for s in srcs]) if "planarity" in srcs[0] else None
+
+    def kw(reps: int) -> dict:
+        """Keyword inputs for the batch of every pair repeated ``reps`` times (pair-major)."""
+        out: dict[str, object] = {"tgt_dense": [t for t in tgts for _ in range(reps)]} if dense else {}
+        if planarity is not None:  # invariant to the rigid augmentations
+            out["src_planarity"] = np.repeat(planarity, reps, 0)
         return out
 
-    # 1. prediction on the original pair; Σ for the augmentations comes from it (never from GT).
-    T_pred = predictor(src_xyz[None], tgt_xyz[None], src_n[None], tgt_n[None], **kw(1))[0]
-    # 2. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose, against
-    #    the whole target cloud where there is one (a sample of it would add sub-sampling misses).
-    ref_xyz = np.asarray(tgt["dense_xyz"], np.float64) if dense else tgt_xyz
-    ref_n = np.asarray(tgt["dense_normals"], np.float64) if dense else tgt_n
-    srl = scene_reconstruction(point_to_plane_abs(src_xyz, ref_xyz, ref_n, T_pred), params.srl_max_residual_m)
-    # 3. c augmentations of Q_{i+1} (Eq. 16), predicted in one batch, mapped back (Eq. 13).
-    T_aug = sample_augmentations(T_pred, params.aug_scale, params.n_augmentations, rng)  # [c, 4, 4]
-    R_aug = T_aug[:, :3, :3]
-    src_aug = np.einsum("kij,nj->kni", R_aug, src_xyz) + T_aug[:, None, :3, 3]
-    src_n_aug = np.einsum("kij,nj->kni", R_aug, src_n)
-    c = len(T_aug)
-    pred_aug = predictor(src_aug, np.repeat(tgt_xyz[None], c, 0), src_n_aug, np.repeat(tgt_n[None], c, 0), **kw(c))
-    T_hat = unaugment(pred_aug, T_aug)
-    # 4. PIL (Eq. 14-16), optionally relative to the augmentations' own spread.
-    pil, var_r, var_t = prediction_inconsistency(T_hat)
-    if params.pil_normalise == "augmentation":
-        pil = normalised_inconsistency(var_r, var_t, augmentation_std(T_pred, params.aug_scale))
-    return {
-        "sequence_id": sequence_id,
-        "pair_index": int(pair_index),
-        "srl": srl,
-        "pil": pil,
-        "var_r": var_r,
-        "var_t": var_t,
-        "pred_t_m": float(np.linalg.norm(T_pred[:3, 3])),
-    }
+    # 1. prediction on the original pairs; Σ for the augmentations comes from it (never from GT).
+    T_pred = predictor(src_xyz, tgt_xyz, src_n, tgt_n, **kw(1))  # [G, 4, 4]
+    # 2. c augmentations of each Q_{i+1} (Eq. 16), seeded per pair, predicted in one batch.
+    c = int(params.n_augmentations)
+    T_aug = np.stack([
+        sample_augmentations(T_pred[g], params.aug_scale, c, pair_seed(params.seed, params.round_idx, it[2], it[3]))
+        for g, it in enumerate(items)
+    ])  # [G, c, 4, 4]
+    R_aug = T_aug[..., :3, :3]
+    # per pair (the same arithmetic whatever G is)
+    src_aug = np.concatenate([np.einsum("kij,nj->kni", R_aug[g], src_xyz[g]) + T_aug[g, :, None, :3, 3] for g in range(G)])
+    src_n_aug = np.concatenate([np.einsum("kij,nj->kni", R_aug[g], src_n[g]) for g in range(G)])
+    pred_aug = predictor(src_aug, np.repeat(tgt_xyz, c, 0), src_n_aug, np.repeat(tgt_n, c, 0), **kw(c))
+    pred_aug = np.asarray(pred_aug).reshape(G, c, 4, 4)
+    rows = []
+    for g, (_, tgt, sequence_id, pair_index) in enumerate(items):
+        # 3. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose, against
+        #    the whole target cloud where there is one (a sample of it would add sub-sampling misses).
+        ref_xyz = np.asarray(tgt["dense_xyz"], np.float64) if dense else tgt_xyz[g]
+        ref_n = np.asarray(tgt["dense_normals"], np.float64) if dense else tgt_n[g]
+        srl = scene_reconstruction(point_to_plane_abs(src_xyz[g], ref_xyz, ref_n, T_pred[g]), params.srl_max_residual_m)
+        # 4. PIL (Eq. 13-16): the augmented predictions mapped back, optionally relative to the
+        #    augmentations' own spread.
+        pil, var_r, var_t = prediction_inconsistency(unaugment(pred_aug[g], T_aug[g]))
+        if params.pil_normalise == "augmentation":
+            pil = normalised_inconsistency(var_r, var_t, augmentation_std(T_pred[g], params.aug_scale))
+        rows.append({
+            "sequence_id": sequence_id,
+            "pair_index": int(pair_index),
+            "srl": srl,
+            "pil": pil,
+            "var_r": var_r,
+            "var_t": var_t,
+            "pred_t_m": float(np.linalg.norm(T_pred[g][:3, 3])),
+        })
+    return rows
 
 
 def model_predictor(model, device: str = "cpu") -> Predictor:
@@ -157,6 +197,7 @@ class PairScorer:
         torch_threads: int = 1,
         point_columns: int = 4,
         predictor: Predictor | None = None,
+        pairs_per_forward: int = 16,
     ):
         from activelo_dist.data.preprocess import PreprocessParams, ScanCache
 
@@ -164,6 +205,7 @@ class PairScorer:
         self.params = ScoreParams(**params)
         self.cache = ScanCache(cache_root, PreprocessParams.from_dict(preprocess), point_columns)
         self.point_columns = point_columns
+        self.pairs_per_forward = pairs_per_forward  # pairs per forward batch (x (1 + c) for PIL)
         if predictor is None:
             from activelo_dist.model.infer import load_checkpoint
 
@@ -174,13 +216,20 @@ class PairScorer:
         self.predictor = predictor
 
     def score_sequences(self, batch: dict[str, np.ndarray], stride: int = 1, max_pairs: int = 0) -> dict[str, np.ndarray]:
-        """Catalog rows (root, sequence_id) -> one reduced row per sequence (streams its scans)."""
+        """Catalog rows (root, sequence_id) -> one reduced row per sequence.
+
+        The batch's sequences are expanded into frame pairs and scored ``pairs_per_forward`` at a
+        time (tiny sequences share forward batches; a long one streams its scans a chunk at a time).
+        """
+        sids = [str(s) for s in batch["sequence_id"]]
+        pairs = [p for k, sid in enumerate(sids)
+                 for p in expand_pairs(str(batch["root"][k]), sid, stride, max_pairs, self.point_columns)]
+        scored = self.score_pair_rows({key: np.asarray([p[key] for p in pairs]) for key in pairs[0]}) if pairs else {}
+        owner = np.asarray([p["sequence_id"] for p in pairs])
         out: dict[str, list] = {}
-        for k in range(len(batch["sequence_id"])):
-            pairs = expand_pairs(str(batch["root"][k]), str(batch["sequence_id"][k]), stride, max_pairs,
-                                 self.point_columns)
-            scored = self.score_pair_rows({key: np.asarray([p[key] for p in pairs]) for key in pairs[0]}) if pairs else {}
-            row = reduce_pairs(scored, str(batch["sequence_id"][k]))
+        for sid in sids:
+            mine = owner == sid
+            row = reduce_pairs({key: np.asarray(v)[mine] for key, v in scored.items()}, sid)
             for key, v in row.items():
                 out.setdefault(key, []).append(v)
         return {k: np.asarray(v) for k, v in out.items()}
@@ -188,18 +237,32 @@ class PairScorer:
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return self.score_pair_rows(batch)
 
-    def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair."""
+    def _scan(self, memo: dict, root: str, sid: str, frame: int, tree: bool) -> dict:
         from activelo_dist.model.infer import with_tree
 
+        key = (root, sid, frame)
+        if key not in memo:
+            memo[key] = self.cache.get(root, sid, frame)
+        if tree:
+            memo[key] = with_tree(memo[key])
+        return memo[key]
+
+    def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair."""
         out: dict[str, list] = {}
-        for k in range(len(batch["sequence_id"])):
-            root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])
-            tgt = with_tree(self.cache.get(root, sid, int(batch["frame_i"][k])))
-            src = self.cache.get(root, sid, int(batch["frame_j"][k]))
-            row = score_pair(self.predictor, src, tgt, sid, int(batch["pair_index"][k]), self.params)
-            for key, v in row.items():
-                out.setdefault(key, []).append(v)
+        n = len(batch["sequence_id"])
+        step = max(1, int(self.pairs_per_forward))
+        for s0 in range(0, n, step):
+            scans: dict[tuple, dict] = {}  # this chunk's scans (consecutive pairs share one)
+            items = []
+            for k in range(s0, min(n, s0 + step)):
+                root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])
+                tgt = self._scan(scans, root, sid, int(batch["frame_i"][k]), tree=True)
+                src = self._scan(scans, root, sid, int(batch["frame_j"][k]), tree=False)
+                items.append((src, tgt, sid, int(batch["pair_index"][k])))
+            for row in score_pairs(self.predictor, items, self.params):
+                for key, v in row.items():
+                    out.setdefault(key, []).append(v)
         return {k: np.asarray(v) for k, v in out.items()}
 
 

@@ -58,6 +58,7 @@ def scorer_kwargs(cfg: Config, checkpoint: str, round_idx: int, seed: int) -> di
         },
         "torch_threads": 1,
         "point_columns": cfg.data.point_columns,
+        "pairs_per_forward": cfg.ais.batch_size,
     }
 
 

@@ -239,3 +239,77 @@ def test_evaluate_checkpoint_writes_what_the_net_predicts(short_catalog, tmp_pat
         T_net = infer.predict_sequence(model, meta, root, sid, None)
         T_back = cam_to_lidar(load_poses_file(s["pose_file"]), KittiSequence(root, sid).Tr)
         np.testing.assert_allclose(T_back, T_net, atol=1e-6)
+
+
+def _net_checkpoint(tmp_path, dense: bool):
+    import torch
+
+    from activelo_dist.model.net import OdometryNet
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    net = OdometryNet(levels=2, feature_dim=8, min_level_points=16)
+    pre = {"min_range_m": 1.0, "max_range_m": 40.0, "voxel_size_m": 0.5, "n_points": 128, "seed": 0,
+           "dense_max_points": 4096 if dense else 0}
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    torch.save({"model_state": net.state_dict(), "model_config": net.config(), "preprocess": pre}, ckpt / "model.pt")
+    return ckpt
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_lockstep_sequences_equal_one_at_a_time(short_catalog, tmp_path, dense):
+    """Sequences of different lengths (4, 4, 3 scans) predicted in lockstep: every pose equals, bit
+    for bit, the one-sequence prediction (constant-velocity init, so pairs chain within a sequence)."""
+    pytest.importorskip("torch")
+    from activelo_dist.model.infer import load_checkpoint, predict_sequence, predict_sequences
+
+    root, _ = short_catalog
+    model, meta = load_checkpoint(_net_checkpoint(tmp_path, dense))
+    ids = ["a", "p", "b"]
+    together = predict_sequences(model, meta, [(str(root), s) for s in ids])
+    for sid, T in zip(ids, together, strict=True):
+        alone = predict_sequence(model, meta, root, sid, None)
+        assert T.shape == alone.shape and np.array_equal(T, alone), sid
+    assert not np.allclose(together[0][1], np.eye(4))  # a real prediction, not the identity
+
+
+def test_lockstep_groups_balance_and_cap():
+    from activelo_dist.pipeline.evaluate import lockstep_groups
+
+    jobs = [{"row": {"n_scans": n}} for n in (100, 10, 90, 20, 50, 50, 5)]
+    g = lockstep_groups(jobs, 2, 16)
+    assert sorted(i for grp in g for i in grp) == list(range(7)) and len(g) == 2
+    loads = [sum(jobs[i]["row"]["n_scans"] for i in grp) for grp in g]
+    assert max(loads) - min(loads) <= 10, loads
+    assert all(grp == sorted(grp) for grp in g)
+    assert all(len(grp) <= 3 for grp in lockstep_groups(jobs, 1, 3))  # the cap makes 3 groups
+    assert lockstep_groups(jobs, 1, 1) == [[i] for i in range(7)]
+    assert lockstep_groups([], 2, 16) == []
+
+
+def test_lockstep_group_reports_a_bad_sequence_and_evaluates_the_rest(short_catalog, tmp_path):
+    """One sequence of the group has lost a scan's pose: its row fails with its reason, the others
+    are predicted together and evaluated as usual."""
+    pytest.importorskip("torch")
+    import shutil
+
+    from activelo_dist.pipeline.evaluate import evaluate_checkpoint
+
+    root, catalog = short_catalog
+    broken = tmp_path / "kitti"
+    shutil.copytree(root, broken)
+    poses = broken / "poses" / "b.txt"
+    poses.write_text("".join(poses.read_text().splitlines(keepends=True)[:2]))  # 2 poses for 4 scans
+    from activelo_dist.data.catalog import make_catalog, sequence_row_from_disk, write_catalog
+
+    rows = [sequence_row_from_disk(broken, "a", split="test", group="dynamic"),
+            sequence_row_from_disk(broken, "p", split="test", group="dynamic")]
+    rows.append({**rows[0], "sequence_id": "b", "group": "snowy_1"})
+    cat = write_catalog(make_catalog(rows), broken / "catalog.parquet")
+    cfg = _cfg(tmp_path, "evaluation.plots=false")
+    res = evaluate_checkpoint(cfg, _net_checkpoint(tmp_path, True), cat, split="test", out_dir=tmp_path / "ev")
+    assert res["n_failed"] == 1
+    assert res["sequences"]["b"]["error"] and "pose" in res["sequences"]["b"]["error"]
+    for sid in ("a", "p"):
+        assert res["sequences"][sid]["error"] is None and np.isfinite(res["sequences"][sid]["rpe_t"])

@@ -5,6 +5,9 @@
   (src = later frame j, tgt = earlier frame i), numpy float64.
 - ``predict_sequence(model, meta, root, sequence_id, cache)``: ``T_world_lidar`` of the scans present,
   integrated from consecutive predictions (``T_world_j = T_world_i @ T_i_j``).
+- ``predict_sequences(model, meta, [(root, sequence_id), ...], cache)``: the same for several
+  sequences run in lockstep (pair k of every sequence in one forward batch); each result equals
+  ``predict_sequence``'s.
 - ``write_kitti_poses(path, T_world_lidar, Tr)``: the KITTI pose file in the ground truth's
   camera-0 convention (re-exported from ``data.kitti``; the devkit and evo read it).
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import pickle
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -224,3 +228,82 @@ def predict_sequence(
         prev = chunk[-1]
     T_rel = np.concatenate(rel) if rel else np.zeros((0, 4, 4))
     return integrate_relative(T_rel, T_world_first)
+
+
+def predict_sequences(
+    model: OdometryNet,
+    meta: dict,
+    sequences: list[tuple[str, str]],
+    cache: ScanCache | None = None,
+    batch_size: int = 8,
+    point_columns: int = 4,
+    init: str = "constant_velocity",
+) -> list[np.ndarray]:
+    """``predict_sequence`` of each ``(root, sequence_id)``, the sequences run in lockstep.
+
+    With ``init="constant_velocity"`` a sequence's pairs must run one after another (each starts
+    from the previous pair's motion), so one sequence alone is a forward batch of 1, where the
+    per-operation cost dominates. Here step k predicts pair k of every sequence that has one in
+    one batch. The net's work is per pair (its own k-d tree, solve and stopping test), so every
+    pose equals, bit for bit, the one-sequence result (tested); the batch only shares the
+    per-operation cost. ``init="identity"`` batches within each sequence already and runs them
+    one by one.
+    """
+    if init not in INIT_MODES:
+        raise DataError(f"predict_sequences: init must be one of {INIT_MODES}, got {init!r}")
+    if cache is None:
+        cache = ScanCache(None, PreprocessParams.from_dict(meta.get("preprocess", {})), point_columns)
+    if init == "identity" or len(sequences) <= 1:
+        return [predict_sequence(model, meta, root, sid, cache, batch_size, point_columns, init=init)
+                for root, sid in sequences]
+    states = []
+    for root, sid in sequences:
+        seq = KittiSequence(root, sid, point_columns)
+        frames = [int(f) for f in seq.scan_frames]
+        if not frames:
+            raise DataError(f"{seq.velodyne_dir}: no scans for sequence {sid}")
+        states.append(_Lockstep(str(root), str(sid), frames, with_tree(cache.get(root, sid, frames[0]))))
+    eye = np.eye(4)
+    for k in range(1, max(len(st.frames) for st in states)):
+        active = [st for st in states if k < len(st.frames)]
+        srcs = [with_tree(cache.get(st.root, st.sid, st.frames[k])) for st in active]
+        # one forward batch per input layout (uniform preprocessing: one batch)
+        groups: dict[tuple, list[int]] = {}
+        for i, (st, src) in enumerate(zip(active, srcs, strict=True)):
+            key = ("dense_xyz" in st.prev, "planarity" in src, np.shape(src["xyz"]), np.shape(st.prev["xyz"]))
+            groups.setdefault(key, []).append(i)
+        for (dense, plan, _, _), idx in groups.items():
+            tgts = [active[i].prev for i in idx]
+            chunk = [srcs[i] for i in idx]
+            T = predict_pairs(
+                model,
+                np.stack([c["xyz"] for c in chunk]),
+                np.stack([c["xyz"] for c in tgts]),
+                np.stack([c["normals"] for c in chunk]),
+                np.stack([c["normals"] for c in tgts]),
+                tgts if dense else None,
+                np.stack([_or_eye(active[i].T_last, eye) for i in idx]),
+                np.stack([c["planarity"] for c in chunk]) if plan else None,
+            )
+            for i, T_k in zip(idx, T, strict=True):
+                active[i].rel.append(T_k)
+                active[i].T_last = T_k
+        for st, src in zip(active, srcs, strict=True):
+            st.prev = src
+    return [integrate_relative(np.stack(st.rel) if st.rel else np.zeros((0, 4, 4)), None) for st in states]
+
+
+def _or_eye(T: np.ndarray | None, eye: np.ndarray) -> np.ndarray:
+    return eye if T is None else T
+
+
+@dataclass
+class _Lockstep:
+    """One sequence's progress in ``predict_sequences``."""
+
+    root: str
+    sid: str
+    frames: list[int]
+    prev: dict  # the previous prepared scan (the next pair's target)
+    rel: list[np.ndarray] = field(default_factory=list)
+    T_last: np.ndarray | None = None

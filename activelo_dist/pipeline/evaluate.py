@@ -109,6 +109,22 @@ class CheckpointPredictor(Predictor):
         return np.asarray(predict_sequence(model, meta, root, sequence_id, cache, batch_size=self.batch_size,
                                            point_columns=self.point_columns, init=self.init), dtype=np.float64)
 
+    def predict_many(self, sequences: list[tuple[str, str]]) -> list[np.ndarray]:
+        """``predict`` of each ``(root, sequence_id)``, the sequences in lockstep (same poses, bit for
+        bit; ``model.infer.predict_sequences``)."""
+        import torch
+
+        from activelo_dist.data.preprocess import PreprocessParams, ScanCache
+        from activelo_dist.model.infer import predict_sequences
+
+        torch.set_num_threads(1)
+        model, meta = _load_model(self.checkpoint)
+        params = PreprocessParams.from_dict(meta.get("preprocess") or self.preprocess)
+        cache = ScanCache(self.cache_root or None, params, self.point_columns)
+        out = predict_sequences(model, meta, sequences, cache, batch_size=self.batch_size,
+                                point_columns=self.point_columns, init=self.init)
+        return [np.asarray(T, dtype=np.float64) for T in out]
+
 
 @dataclass(frozen=True)
 class BaselinePredictor(Predictor):
@@ -191,19 +207,58 @@ def evaluate_poses(seq: KittiSequence, T_pred_lidar: np.ndarray, lengths_m, step
                            T_gt_pairs=seq.poses[frames], T_est_pairs=T_pred_lidar)
 
 
-def evaluate_one(job: dict) -> dict:
-    """Predict, write the pose files, compute errors. Plain in, plain out (a Ray task body)."""
+def _checked_sequence(job: dict) -> KittiSequence:
+    row, predictor = job["row"], job["predictor"]
+    sid, root = str(row["sequence_id"]), str(row["root"])
+    seq = KittiSequence(root, sid, predictor.point_columns)
+    seq.check_scans_have_poses()
+    if seq.n_scans < 2:
+        raise DataError(f"{seq.velodyne_dir}: sequence {sid} has {seq.n_scans} scans, need at least 2")
+    return seq
+
+
+def evaluate_group(jobs: list[dict]) -> list[dict]:
+    """``evaluate_one`` of each job; a net's sequences are predicted together, in lockstep
+    (``CheckpointPredictor.predict_many``: the same poses, a fraction of the per-pair cost).
+
+    A sequence that fails its checks is reported by ``evaluate_one`` as before; if the lockstep
+    prediction itself fails, every sequence is evaluated on its own, so a failure is still
+    attributed to its sequence. A row's ``seconds`` includes an equal share of the group's
+    prediction time.
+    """
+    predictor = jobs[0]["predictor"] if jobs else None
+    if len(jobs) < 2 or not isinstance(predictor, CheckpointPredictor):
+        return [evaluate_one(j) for j in jobs]
+    ok: list[int] = []
+    for i, j in enumerate(jobs):
+        try:
+            _checked_sequence(j)
+            ok.append(i)
+        except Exception:  # noqa: BLE001  evaluate_one reports it (or raises it in strict mode) below
+            pass
+    t0 = time.perf_counter()
+    try:
+        preds = predictor.predict_many([(str(jobs[i]["row"]["root"]), str(jobs[i]["row"]["sequence_id"])) for i in ok])
+    except Exception as exc:  # noqa: BLE001  find the sequence that fails, one at a time
+        logger.warning("lockstep prediction of %d sequences failed (%s: %s); evaluating them one by one",
+                       len(ok), type(exc).__name__, " ".join(str(exc).split())[:200])
+        return [evaluate_one(j) for j in jobs]
+    share = (time.perf_counter() - t0) / max(1, len(ok))
+    given = dict(zip(ok, preds, strict=True))
+    return [evaluate_one(j, given[i], share) if i in given else evaluate_one(j) for i, j in enumerate(jobs)]
+
+
+def evaluate_one(job: dict, prediction: np.ndarray | None = None, predict_seconds: float = 0.0) -> dict:
+    """Predict (unless ``prediction`` is given), write the pose files, compute errors. Plain in,
+    plain out (a Ray task body)."""
     row, predictor = job["row"], job["predictor"]
     sid, root = str(row["sequence_id"]), str(row["root"])
     t0 = time.perf_counter()
     out = {"sequence_id": sid, "group": job["group"], "root": root,
            **{k: row[k] for k in ("domain", "weather", "split") if k in row}}
     try:
-        seq = KittiSequence(root, sid, predictor.point_columns)
-        seq.check_scans_have_poses()
-        if seq.n_scans < 2:
-            raise DataError(f"{seq.velodyne_dir}: sequence {sid} has {seq.n_scans} scans, need at least 2")
-        T_pred = predict_poses(predictor, root, sid)
+        seq = _checked_sequence(job)
+        T_pred = predict_poses(predictor, root, sid) if prediction is None else prediction
         errs = evaluate_poses(seq, T_pred, job["lengths_m"], job["step_frames"])
         poses_dir = Path(job["poses_dir"])
         pred_path = write_kitti_poses(poses_dir / pose_file_name(sid), T_pred, seq.Tr)
@@ -219,7 +274,7 @@ def evaluate_one(job: dict) -> dict:
         logger.warning("sequence %s: evaluation failed, left out of the pooled rows: %s", sid, msg)
         out.update({k: None for k in METRIC_KEYS})
         out.update({"n_segments": 0, "n_pairs": 0, "error": msg, "_errors": None})
-    out["seconds"] = time.perf_counter() - t0
+    out["seconds"] = time.perf_counter() - t0 + predict_seconds
     return out
 
 
@@ -245,26 +300,54 @@ def _use_ray(cfg: Config, n: int) -> bool:
     return ray.is_initialized() or n >= cfg.evaluation.ray_min_sequences
 
 
+def lockstep_groups(jobs: list[dict], n_slots: int, max_per_group: int) -> list[list[int]]:
+    """Job indices in groups predicted together: at least ``n_slots`` groups (parallel tasks) and
+    at most ``max_per_group`` sequences each, balanced by scan count (longest first onto the
+    lightest group), each group in catalog order. ``max_per_group=1``: one sequence per group."""
+    n = len(jobs)
+    if n == 0:
+        return []
+    k = min(n, max(int(n_slots), -(-n // max(1, int(max_per_group)))))
+    size = [int(j["row"].get("n_scans") or 0) for j in jobs]
+    groups: list[list[int]] = [[] for _ in range(k)]
+    load = [0] * k
+    for i in sorted(range(n), key=lambda i: -size[i]):
+        g = min((g for g in range(k) if len(groups[g]) < max_per_group), key=lambda g: (load[g], g), default=None)
+        if g is None:  # every group full: cannot happen with k >= ceil(n / max_per_group)
+            g = min(range(k), key=lambda g: (load[g], g))
+        groups[g].append(i)
+        load[g] += max(1, size[i])
+    return sorted((sorted(g) for g in groups if g), key=lambda g: g[0])
+
+
 def _run_jobs(cfg: Config, jobs: list[dict], use_ray: bool) -> list[dict]:
+    per_group = cfg.evaluation.lockstep_sequences
     if not use_ray:
-        return [evaluate_one(j) for j in jobs]
+        results: list[dict | None] = [None] * len(jobs)
+        for g in lockstep_groups(jobs, 1, per_group):
+            for i, res in zip(g, evaluate_group([jobs[i] for i in g]), strict=True):
+                results[i] = res
+        return results  # type: ignore[return-value]
     import ray
 
     from activelo_dist.pipeline.ray_utils import init_ray
 
     init_ray(cfg.ray)
-    task = ray.remote(num_cpus=cfg.evaluation.cpus_per_sequence, max_retries=1)(evaluate_one)
-    refs = [task.remote(j) for j in jobs]
-    index = {r: i for i, r in enumerate(refs)}
-    results: list[dict | None] = [None] * len(refs)
+    slots = max(1, int(ray.cluster_resources().get("CPU", 1) // cfg.evaluation.cpus_per_sequence))
+    groups = lockstep_groups(jobs, slots, per_group)
+    task = ray.remote(num_cpus=cfg.evaluation.cpus_per_sequence, max_retries=1)(evaluate_group)
+    refs = [task.remote([jobs[i] for i in g]) for g in groups]
+    index = {r: k for k, r in enumerate(refs)}
+    results = [None] * len(jobs)
     pending = list(refs)
+    done_n = 0
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         for ref in done:
-            res = ray.get(ref)
-            results[index[ref]] = res
-            logger.info("evaluated %s (%d/%d) in %.1f s", res["sequence_id"], len(refs) - len(pending),
-                        len(refs), res["seconds"])
+            for i, res in zip(groups[index[ref]], ray.get(ref), strict=True):
+                results[i] = res
+                done_n += 1
+                logger.info("evaluated %s (%d/%d) in %.1f s", res["sequence_id"], done_n, len(jobs), res["seconds"])
     return results  # type: ignore[return-value]
 
 

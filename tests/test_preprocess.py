@@ -155,3 +155,16 @@ def test_real_kitti_scan(kitti_root):
     low = (out["xyz"][:, 2] < -1.4) & (np.linalg.norm(out["xyz"][:, :2], axis=1) < 20.0)
     assert low.sum() > 100
     assert np.mean(out["normals"][low, 2] > 0.9) > 0.8
+
+
+@pytest.mark.parametrize("dense_max_points", [0, 300, 32768])
+def test_sample_normals_are_those_of_the_cloud_at_the_sampled_points(dense_max_points):
+    """Whether the sample's normals come from their own query or from the whole cloud's (the dense
+    target), they are the PCA normals of the sampled points' neighbourhoods in the voxel cloud."""
+    pts = box_room(3000, seed=4)
+    out = preprocess_scan(pts, voxel_size_m=0.3, n_points=256, seed=1, dense_max_points=dense_max_points)
+    cloud = voxel_downsample(pts[:, :3].astype(np.float64), 0.3)
+    n, p = estimate_normals(cloud, out["xyz"].astype(np.float64), 1.0, 30, return_planarity=True)
+    assert np.allclose(out["normals"], n, atol=1e-6) and np.allclose(out["planarity"], p, atol=1e-6)
+    if dense_max_points:
+        assert len(out["dense_xyz"]) == min(dense_max_points, len(cloud))

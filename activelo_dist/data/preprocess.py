@@ -201,12 +201,19 @@ def preprocess_scan(
         )
     cloud = voxel_downsample(xyz, voxel_size_m)  # [M, 3]
     rng = np.random.default_rng(seed)
-    sel = cloud[sample_fixed(len(cloud), int(n_points), rng)]
-    normals, planarity = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn, return_planarity=True)
+    pick = sample_fixed(len(cloud), int(n_points), rng)
+    sel = cloud[pick]
+    whole = 0 < dense_max_points and len(cloud) <= dense_max_points  # the dense target is the whole cloud
+    if whole:  # the sample's normals are the whole cloud's at the sampled points (each is per point)
+        dn, dp = estimate_normals(cloud, cloud, normal_radius_m, normal_max_nn, return_planarity=True)
+        normals, planarity = dn[pick], dp[pick]
+    else:
+        normals, planarity = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn, return_planarity=True)
     out = {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32), "planarity": planarity.astype(np.float32)}
     if dense_max_points > 0:
-        dense = cloud if len(cloud) <= dense_max_points else cloud[np.sort(rng.choice(len(cloud), int(dense_max_points), replace=False))]
-        dn, dp = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn, return_planarity=True)
+        dense = cloud if whole else cloud[np.sort(rng.choice(len(cloud), int(dense_max_points), replace=False))]
+        if not whole:
+            dn, dp = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn, return_planarity=True)
         out["dense_xyz"] = dense.astype(np.float32)
         out["dense_normals"] = dn.astype(np.float32)
         out["dense_planarity"] = dp.astype(np.float32)

@@ -173,6 +173,21 @@ def predict_pair(model: OdometryNet, src: np.ndarray, tgt: np.ndarray, src_norma
     )[0]
 
 
+def predict_scans(model: OdometryNet, srcs: list[dict], tgts: list[dict], T_init: np.ndarray | None = None) -> np.ndarray:
+    """``predict_pairs`` of prepared scans (``ScanCache`` dicts, targets ``with_tree``): ``srcs[b]``
+    onto ``tgts[b]``; the dense targets and the planarity are used where every scan has them."""
+    return predict_pairs(
+        model,
+        np.stack([c["xyz"] for c in srcs]),
+        np.stack([c["xyz"] for c in tgts]),
+        np.stack([c["normals"] for c in srcs]),
+        np.stack([c["normals"] for c in tgts]),
+        tgts if all("dense_xyz" in c for c in tgts) else None,
+        T_init,
+        np.stack([c["planarity"] for c in srcs]) if all("planarity" in c for c in srcs) else None,
+    )
+
+
 INIT_MODES = ("constant_velocity", "identity")
 
 
@@ -213,16 +228,7 @@ def predict_sequence(
         chunk = [with_tree(cache.get(root, sequence_id, f)) for f in frames[s : s + step]]
         tgts = [prev] + chunk[:-1]
         T_init: np.ndarray | None = None if T_last is None or init == "identity" else T_last[None]
-        T = predict_pairs(
-            model,
-            np.stack([c["xyz"] for c in chunk]),
-            np.stack([c["xyz"] for c in tgts]),
-            np.stack([c["normals"] for c in chunk]),
-            np.stack([c["normals"] for c in tgts]),
-            tgts if all("dense_xyz" in c for c in tgts) else None,
-            T_init,
-            np.stack([c["planarity"] for c in chunk]) if all("planarity" in c for c in chunk) else None,
-        )
+        T = predict_scans(model, chunk, tgts, T_init)
         rel.append(T)
         T_last = T[-1]
         prev = chunk[-1]
@@ -272,19 +278,9 @@ def predict_sequences(
         for i, (st, src) in enumerate(zip(active, srcs, strict=True)):
             key = ("dense_xyz" in st.prev, "planarity" in src, np.shape(src["xyz"]), np.shape(st.prev["xyz"]))
             groups.setdefault(key, []).append(i)
-        for (dense, plan, _, _), idx in groups.items():
-            tgts = [active[i].prev for i in idx]
-            chunk = [srcs[i] for i in idx]
-            T = predict_pairs(
-                model,
-                np.stack([c["xyz"] for c in chunk]),
-                np.stack([c["xyz"] for c in tgts]),
-                np.stack([c["normals"] for c in chunk]),
-                np.stack([c["normals"] for c in tgts]),
-                tgts if dense else None,
-                np.stack([_or_eye(active[i].T_last, eye) for i in idx]),
-                np.stack([c["planarity"] for c in chunk]) if plan else None,
-            )
+        for idx in groups.values():
+            T = predict_scans(model, [srcs[i] for i in idx], [active[i].prev for i in idx],
+                              np.stack([_or_eye(active[i].T_last, eye) for i in idx]))
             for i, T_k in zip(idx, T, strict=True):
                 active[i].rel.append(T_k)
                 active[i].T_last = T_k

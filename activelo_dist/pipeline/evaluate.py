@@ -230,9 +230,10 @@ def evaluate_group(jobs: list[dict]) -> list[dict]:
     if len(jobs) < 2 or not isinstance(predictor, CheckpointPredictor):
         return [evaluate_one(j) for j in jobs]
     ok: list[int] = []
+    seqs: list[KittiSequence] = []
     for i, j in enumerate(jobs):
         try:
-            _checked_sequence(j)
+            seqs.append(_checked_sequence(j))
             ok.append(i)
         except Exception:  # noqa: BLE001  evaluate_one reports it (or raises it in strict mode) below
             pass
@@ -244,21 +245,24 @@ def evaluate_group(jobs: list[dict]) -> list[dict]:
                        len(ok), type(exc).__name__, " ".join(str(exc).split())[:200])
         return [evaluate_one(j) for j in jobs]
     share = (time.perf_counter() - t0) / max(1, len(ok))
-    given = dict(zip(ok, preds, strict=True))
+    given = dict(zip(ok, zip(seqs, preds, strict=True), strict=True))
     return [evaluate_one(j, given[i], share) if i in given else evaluate_one(j) for i, j in enumerate(jobs)]
 
 
-def evaluate_one(job: dict, prediction: np.ndarray | None = None, predict_seconds: float = 0.0) -> dict:
-    """Predict (unless ``prediction`` is given), write the pose files, compute errors. Plain in,
-    plain out (a Ray task body)."""
+def evaluate_one(job: dict, given: tuple[KittiSequence, np.ndarray] | None = None, predict_seconds: float = 0.0) -> dict:
+    """Check the sequence and predict (unless ``given``: the checked sequence and its prediction),
+    write the pose files, compute errors. Plain in, plain out (a Ray task body)."""
     row, predictor = job["row"], job["predictor"]
     sid, root = str(row["sequence_id"]), str(row["root"])
     t0 = time.perf_counter()
     out = {"sequence_id": sid, "group": job["group"], "root": root,
            **{k: row[k] for k in ("domain", "weather", "split") if k in row}}
     try:
-        seq = _checked_sequence(job)
-        T_pred = predict_poses(predictor, root, sid) if prediction is None else prediction
+        if given is None:
+            seq = _checked_sequence(job)
+            T_pred = predict_poses(predictor, root, sid)
+        else:
+            seq, T_pred = given
         errs = evaluate_poses(seq, T_pred, job["lengths_m"], job["step_frames"])
         poses_dir = Path(job["poses_dir"])
         pred_path = write_kitti_poses(poses_dir / pose_file_name(sid), T_pred, seq.Tr)

@@ -175,6 +175,33 @@ def test_given_graphs_give_the_same_result_as_internal_ones():
     torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
 
 
+def test_stopped_pairs_reuse_their_neighbours_with_the_same_result(monkeypatch):
+    """At inference a pair that stopped keeps its pose, so its dense neighbours are reused instead of
+    re-found: the poses equal, bit for bit, those with every row queried every iteration, and
+    fewer rows are queried when the pairs stop at different iterations."""
+    import activelo_dist.model.net as net_mod
+
+    S, T, nS, nT, _ = make_pairs(6, 256, seed=3)
+    D = torch.tensor(np.stack([scan_from(world_scene(3000 + k // 4), np.eye(4), 2048, 77 + k) for k in range(6)]))
+    net = small_net(dense_iterations=12, dense_tol_m=5e-3, dense_tol_rad=5e-3).eval()
+    queried: list[int] = []
+    real = net_mod.nearest_neighbours
+
+    def counting(query, ref, trees=None):
+        queried.append(query.shape[0])
+        return real(query, ref, trees)
+
+    monkeypatch.setattr(net_mod, "nearest_neighbours", counting)
+    with torch.no_grad():
+        reused = net(S, T, nS, nT, tgt_dense_xyz=D)["T"]
+        n_reused = sum(queried)
+        queried.clear()
+        monkeypatch.setattr(net_mod, "_dense_neighbours", lambda q, r, trees, *_: counting(q, r, trees))
+        every = net(S, T, nS, nT, tgt_dense_xyz=D)["T"]
+    assert torch.equal(reused, every)
+    assert n_reused < sum(queried), (n_reused, queried)
+
+
 def test_training_drives_loss_down_and_pose_error_below_identity():
     """A few hundred steps on synthetic pairs: the loss falls, the held-out pose error falls below
     the untrained net's and far below the identity's (which is the motion itself)."""

@@ -229,3 +229,24 @@ def test_normalised_pil_does_not_grow_with_speed():
         norm.append(score_pair(constant, src, tgt, "seq", 0, ScoreParams(n_augmentations=32))["pil"])
     assert raw[2] > 20 * raw[0]
     assert max(norm) < 3 * min(norm) and 0.5 < np.median(norm) < 4.0
+
+
+def test_scores_with_per_scan_graphs_equal_those_the_net_builds(snow_pair_pool, net_checkpoint, tmp_path):
+    """The scorer builds each scan's pyramid graphs once (``net.scan_graphs``) and feeds them to the
+    original and the augmented passes; the scores equal, bit for bit, those of a scorer that lets the
+    net build them for every pass (a rigid motion keeps every distance, hence the graph)."""
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.model.scoring import SequenceScorer
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+
+    root, cat = snow_pair_pool
+    batch = {k: np.asarray(v) for k, v in read_catalog(cat).select(["root", "sequence_id"]).to_pydict().items()}
+    kw = scorer_kwargs(_cfg(tmp_path), str(net_checkpoint), 0, 0)
+    with_graphs = SequenceScorer(**kw)
+    assert with_graphs.net_params is not None
+    built_by_net = SequenceScorer(**kw)
+    built_by_net.net_params = None  # no "graphs" in the scans: the net builds them per pass
+    a, b = with_graphs(batch), built_by_net(batch)
+    for key in ("srl", "pil", "var_r", "var_t", "n_pairs"):
+        assert np.array_equal(a[key], b[key]), key
+    assert np.all(np.isfinite(a["pil"]))

@@ -133,12 +133,16 @@ def predict_pairs(
     tgt_dense: list[dict] | None = None,
     T_init: np.ndarray | None = None,
     src_planarity: np.ndarray | None = None,
+    src_graphs: dict | None = None,
+    tgt_graphs: dict | None = None,
 ) -> np.ndarray:
     """``T_tgt_src [B, 4, 4] float64`` for ``src_batch, tgt_batch [B, N, 3]`` (normals optional: PCA inside).
 
     ``tgt_dense``: per pair the prepared target scan (``dense_xyz``, ``dense_normals``, optionally its
     k-d ``tree``, ``dense_planarity``) to refine against; ``T_init [B, 4, 4]``: starting poses (default
-    identity); ``src_planarity [B, N]``: the source points' planarity from preprocessing.
+    identity); ``src_planarity [B, N]``: the source points' planarity from preprocessing;
+    ``src_graphs``/``tgt_graphs``: the clouds' pyramid graphs (``net.scan_graphs`` stacked by
+    ``net.stack_graphs``), computed by the net when absent.
     """
     dev = _device(model)
 
@@ -152,7 +156,7 @@ def predict_pairs(
     out = model(t(src_batch), t(tgt_batch), t(src_normals), t(tgt_normals),
                 tgt_dense_xyz=dense.get("tgt_dense_xyz"), tgt_dense_normals=dense.get("tgt_dense_normals"),
                 tgt_trees=dense.get("tgt_trees"), T_init=T0, src_planarity=t(src_planarity),
-                tgt_dense_planarity=dense.get("tgt_dense_planarity"))
+                tgt_dense_planarity=dense.get("tgt_dense_planarity"), src_graphs=src_graphs, tgt_graphs=tgt_graphs)
     model.train(was_training)
     return out["T"].double().cpu().numpy()
 

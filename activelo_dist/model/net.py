@@ -231,6 +231,19 @@ def pyramid_graphs_torch(xyz: torch.Tensor, params: NetParams) -> dict[str, list
     return out
 
 
+def scan_graphs(xyz: np.ndarray, params: NetParams) -> dict[str, list[torch.Tensor]]:
+    """The pyramid graphs of one cloud ``xyz [N, 3]`` exactly as the net builds them for it in a batch
+    (``pyramid_graphs_torch`` on a batch of one): for a caller that feeds the same cloud, or a rigid
+    motion of it (which keeps every distance), to several forward passes."""
+    return pyramid_graphs_torch(torch.as_tensor(np.asarray(xyz, dtype=np.float32))[None], params)
+
+
+def stack_graphs(graphs: list[dict], reps: int = 1) -> dict[str, list[torch.Tensor]]:
+    """``scan_graphs`` of several clouds as one batch, each repeated ``reps`` times (cloud-major)."""
+    return {key: [torch.cat([g[key][lv] for g in graphs for _ in range(reps)]) for lv in range(len(graphs[0][key]))]
+            for key in ("knn", "up")}
+
+
 def _cat_graphs(a: dict, b: dict) -> dict:
     return {key: [torch.cat([x, y]) for x, y in zip(a[key], b[key], strict=True)] for key in a}
 
@@ -364,6 +377,22 @@ def _small(dT: torch.Tensor, tol_m: float, tol_rad: float) -> torch.Tensor:
     """``[B]`` bool: the update ``dT [B, 4, 4]`` is below ``tol_m`` in translation and ``tol_rad`` in angle."""
     c = ((torch.diagonal(dT[:, :3, :3], dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
     return (dT[:, :3, 3].norm(dim=-1) < tol_m) & (torch.arccos(c) < tol_rad)
+
+
+def _dense_neighbours(query, ref, trees, moved, idx, dist):
+    """``nearest_neighbours`` of the rows that ``moved``; the other rows keep ``idx``/``dist`` of their
+    last query (same pose, same k-d tree: the same answer). Without trees (an accelerator) every
+    row is queried."""
+    if idx is None or trees is None or bool(moved.all()):
+        return nearest_neighbours(query, ref, trees)
+    rows = torch.nonzero(moved).flatten()
+    if len(rows) == 0:
+        return idx, dist
+    sel = rows.tolist()
+    i_m, d_m = nearest_neighbours(query[rows], ref[rows], [trees[b] for b in sel])
+    idx, dist = idx.clone(), dist.clone()
+    idx[rows], dist[rows] = i_m, d_m
+    return idx, dist
 
 
 class DenseWeight(nn.Module):
@@ -503,10 +532,14 @@ class OdometryNet(nn.Module):
         plan_src = ones if src_planarity is None else src_planarity.float()[:, i_s[-1]]
         plan_tgt = None if tgt_dense_planarity is None else tgt_dense_planarity.float()
         active = torch.ones(B, dtype=torch.bool, device=dev)
+        # rows whose pose changed since their last nearest-neighbour query (inference: a pair that
+        # stopped keeps its pose, hence its neighbours, which are then reused instead of re-found)
+        moved = active
+        idx = dist = None
         for it in range(K):
             ps_w = transform(T, p_fine)
             ns_w = rotate(T, n_fine)
-            idx, dist = nearest_neighbours(ps_w.detach(), tgt_dense_xyz, tgt_trees)
+            idx, dist = _dense_neighbours(ps_w.detach(), tgt_dense_xyz, tgt_trees, moved, idx, dist)
             q = gather_points(tgt_dense_xyz, idx)  # [B, n, 3]
             n_q = gather_points(tgt_dense_normals, idx)
             plan_q = ones if plan_tgt is None else torch.gather(plan_tgt, 1, idx)
@@ -518,6 +551,7 @@ class OdometryNet(nn.Module):
                 # at inference a pair stops once its update is below the tolerance (as ICP stops);
                 # per pair, so a result never depends on the batch it came in
                 dT = torch.where(active[:, None, None], dT, torch.eye(4, dtype=dT.dtype, device=dev))
+                moved = active  # a stopped pair's update is the identity: its pose stays as it is
                 active = active & ~_small(dT, p.dense_tol_m, p.dense_tol_rad)
             T = dT @ T
             if not self.training and not bool(active.any()):

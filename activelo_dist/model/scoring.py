@@ -45,17 +45,20 @@ class ScoreParams:
     pil_normalise: str = "augmentation"
 
 
-def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """|n · (T q_src − NN(T q_src))| for every source point. ``[N]``."""
-    from activelo_dist.model.loss import point_to_plane_residuals
+def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray,
+                       tree=None) -> np.ndarray:
+    """|n · (T q_src − NN(T q_src))| for every source point. ``[N]``. ``tree``: a k-d tree of
+    ``tgt_xyz`` (as float32) already built (the target scan's, ``with_tree``); built here otherwise."""
+    from activelo_dist.model.loss import point_to_plane_terms
 
     with torch.no_grad():
-        r = point_to_plane_residuals(
+        r = point_to_plane_terms(
             torch.as_tensor(src_xyz[None], dtype=torch.float32),
             torch.as_tensor(tgt_xyz[None], dtype=torch.float32),
             torch.as_tensor(tgt_normals[None], dtype=torch.float32),
             torch.as_tensor(T[None], dtype=torch.float32),
-        )
+            None if tree is None or len(tgt_xyz) <= 64 else [tree],
+        )[0]
     return np.abs(r.detach().cpu().numpy()[0].astype(np.float64))
 
 
@@ -103,11 +106,18 @@ def score_pairs(
     dense = "dense_xyz" in tgts[0]
     planarity = np.stack([np.asarray(s["planarity"]) for s in srcs]) if "planarity" in srcs[0] else None
 
+    graphs = all("graphs" in x for x in srcs + tgts)
+
     def kw(reps: int) -> dict:
         """Keyword inputs for the batch of every pair repeated ``reps`` times (pair-major)."""
         out: dict[str, object] = {"tgt_dense": [t for t in tgts for _ in range(reps)]} if dense else {}
         if planarity is not None:  # invariant to the rigid augmentations
             out["src_planarity"] = np.repeat(planarity, reps, 0)
+        if graphs:  # so are the kNN graphs (a rigid motion keeps every distance): the scan's own
+            from activelo_dist.model.net import stack_graphs
+
+            out["src_graphs"] = stack_graphs([x["graphs"] for x in srcs], reps)
+            out["tgt_graphs"] = stack_graphs([x["graphs"] for x in tgts], reps)
         return out
 
     # 1. prediction on the original pairs; Σ for the augmentations comes from it (never from GT).
@@ -130,7 +140,8 @@ def score_pairs(
         #    the whole target cloud where there is one (a sample of it would add sub-sampling misses).
         ref_xyz = np.asarray(tgt["dense_xyz"], np.float64) if dense else tgt_xyz[g]
         ref_n = np.asarray(tgt["dense_normals"], np.float64) if dense else tgt_n[g]
-        srl = scene_reconstruction(point_to_plane_abs(src_xyz[g], ref_xyz, ref_n, T_pred[g]), params.srl_max_residual_m)
+        tree = tgt.get("tree") if dense else None
+        srl = scene_reconstruction(point_to_plane_abs(src_xyz[g], ref_xyz, ref_n, T_pred[g], tree), params.srl_max_residual_m)
         # 4. PIL (Eq. 13-16): the augmented predictions mapped back, optionally relative to the
         #    augmentations' own spread.
         pil, var_r, var_t = prediction_inconsistency(unaugment(pred_aug[g], T_aug[g]))
@@ -152,8 +163,8 @@ def model_predictor(model, device: str = "cpu") -> Predictor:
     """Wrap the odometry net as a numpy predictor."""
     from activelo_dist.model.infer import predict_pairs
 
-    def predict(src, tgt, src_n, tgt_n, tgt_dense=None, src_planarity=None):
-        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense, None, src_planarity)
+    def predict(src, tgt, src_n, tgt_n, tgt_dense=None, src_planarity=None, src_graphs=None, tgt_graphs=None):
+        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense, None, src_planarity, src_graphs, tgt_graphs)
 
     return predict
 
@@ -206,6 +217,9 @@ class PairScorer:
         self.cache = ScanCache(cache_root, PreprocessParams.from_dict(preprocess), point_columns)
         self.point_columns = point_columns
         self.pairs_per_forward = pairs_per_forward  # pairs per forward batch (x (1 + c) for PIL)
+        # the net's parameters where it is ours: each scan's pyramid graphs are then built once and
+        # fed to the original and the c augmented passes (``net.scan_graphs``)
+        self.net_params = None
         if predictor is None:
             from activelo_dist.model.infer import load_checkpoint
 
@@ -213,6 +227,7 @@ class PairScorer:
                 raise ValueError("PairScorer needs a checkpoint or a predictor; got neither")
             model, _ = load_checkpoint(checkpoint)
             predictor = model_predictor(model)
+            self.net_params = model.params
         self.predictor = predictor
 
     def score_sequences(self, batch: dict[str, np.ndarray], stride: int = 1, max_pairs: int = 0) -> dict[str, np.ndarray]:
@@ -243,6 +258,10 @@ class PairScorer:
         key = (root, sid, frame)
         if key not in memo:
             memo[key] = self.cache.get(root, sid, frame)
+            if self.net_params is not None:
+                from activelo_dist.model.net import scan_graphs
+
+                memo[key] = {**memo[key], "graphs": scan_graphs(memo[key]["xyz"], self.net_params)}
         if tree:
             memo[key] = with_tree(memo[key])
         return memo[key]

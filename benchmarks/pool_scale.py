@@ -14,7 +14,7 @@ stage's "driver"), so its peak RSS and CPU time are its own:
 - catalog:   ``activelo data catalog ROOT --out ROOT/catalog --shard-rows S`` (a sharded catalog;
              every later stage reads the folder)
 - validate:  the run's pool check (``pipeline.validate_job.quarantine_pool``, Ray Data)
-- features:  ``pipeline.features.compute_features`` on local Ray (Ray Data, 2 CPUs)
+- features:  ``pipeline.features.compute_features_to_file`` on local Ray (Ray Data, 2 CPUs; blocks streamed into the features file)
 - selection: ``pipeline.itss.run_itss`` on the cached features (exact reduction, MLflow logging)
 - scoring:   ``pipeline.scoring.score_sequences`` over the whole pool (Ray Data actor pool),
              with an untrained net's checkpoint
@@ -206,7 +206,7 @@ def _stage_validate(cfg, work: Path, n: int) -> dict:
 def _stage_features(cfg, work: Path, n: int) -> dict:
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.data.features_io import feature_params_from_config
-    from activelo_dist.pipeline.features import cache_key, compute_features, write_features
+    from activelo_dist.pipeline.features import cache_key, compute_features_to_file
     from activelo_dist.pipeline.itss import pool_rows
     from activelo_dist.pipeline.ray_utils import init_ray
 
@@ -216,8 +216,9 @@ def _stage_features(cfg, work: Path, n: int) -> dict:
     params = feature_params_from_config(cfg.itss, cfg.data)
     cluster = ClusterCpu().start()
     cpu0, t0 = _cpu_s(), time.perf_counter()
-    table = compute_features(pool, params, use_ray=True, ray_cfg=cfg.ray)
-    write_features(table, work / "itss" / "features.parquet", cache_key(pool, params))
+    # as run_itss computes them: streamed into the cache file, the driver keeps its columns only
+    table = compute_features_to_file(pool, params, work / "itss" / "features.parquet", cache_key(pool, params),
+                                     use_ray=True, ray_cfg=cfg.ray)
     wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     cluster_cpu = cluster.stop()
     per_seq = _features_work_per_sequence(pool, params)

@@ -15,7 +15,13 @@ from activelo_dist.data.catalog import make_catalog, sequence_row_from_disk, wri
 from activelo_dist.data.features_io import FeatureParams
 from activelo_dist.data.kitti import write_scan, write_sequence_meta
 from activelo_dist.errors import DataError, SelectionError
-from activelo_dist.pipeline.features import FEATURES_SCHEMA, compute_features
+from activelo_dist.pipeline.features import (
+    DRIVER_COLUMNS,
+    FEATURES_SCHEMA,
+    compute_features,
+    compute_features_to_file,
+    rewrite_features,
+)
 from activelo_dist.pipeline.itss import ItssResult, add_pool_scores, run_itss
 
 
@@ -111,6 +117,65 @@ def test_ray_features_equal_local_features(pool, ray_local):
             assert np.allclose(a, b), name
         else:
             assert a == b, name
+
+
+@pytest.mark.ray
+def test_features_streamed_into_the_file_equal_the_gathered_table(pool, ray_local, tmp_path):
+    """The Ray job's blocks go into features.parquet as they arrive (one block a sequence here, so
+    the order is tested): the file is the whole table in catalog order, the driver gets its columns."""
+    from activelo_dist.data.catalog import read_catalog
+
+    root, cat = pool
+    catalog = read_catalog(cat).slice(0, 6)
+    local = compute_features(catalog, FeatureParams(), use_ray=False)
+    path = tmp_path / "f" / "features.parquet"
+    narrow = compute_features_to_file(catalog, FeatureParams(), path, "key1", use_ray=True, concurrency=2, rows_per_block=1)
+    assert narrow.column_names == DRIVER_COLUMNS and narrow.num_rows == 6
+    on_disk = pq.read_table(path)
+    assert on_disk.schema.metadata[b"activelo.features_key"] == b"key1"
+    assert on_disk.column("row_index").to_pylist() == list(range(6))
+    assert on_disk.column_names == FEATURES_SCHEMA.names
+    for name in FEATURES_SCHEMA.names:
+        if name.endswith("_seconds"):  # timings differ from run to run
+            continue
+        a, b = local.column(name).to_pylist(), on_disk.column(name).to_pylist()
+        if isinstance(a[0], float):
+            assert np.allclose(a, b, equal_nan=True), name
+        else:
+            assert a == b, name
+    assert narrow.to_pydict() == on_disk.select(DRIVER_COLUMNS).to_pydict()
+    assert [p.name for p in path.parent.iterdir()] == ["features.parquet"]  # no temporary left
+
+
+def test_features_file_is_all_or_nothing_and_rewrites_check_their_rows(pool, tmp_path, monkeypatch):
+    import activelo_dist.pipeline.features as features_mod
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.errors import ActiveLOError
+
+    root, cat = pool
+    catalog = read_catalog(cat).slice(0, 4)
+    path = tmp_path / "features.parquet"
+    real = features_mod._feature_parts
+
+    def dies_after_one_block(*args, **kw):
+        yield next(iter(real(*args, **kw)))
+        raise OSError("worker lost")
+
+    monkeypatch.setattr(features_mod, "_feature_parts", dies_after_one_block)
+    with pytest.raises(OSError, match="worker lost"):
+        compute_features_to_file(catalog, FeatureParams(), path, "k", use_ray=False)
+    assert list(tmp_path.iterdir()) == []  # neither the file nor a partial one
+    monkeypatch.setattr(features_mod, "_feature_parts", real)
+    narrow = compute_features_to_file(catalog, FeatureParams(), path, "k", use_ray=False)
+    rows = narrow.column("row_index").to_numpy()
+    rewrite_features(path, "k", {"score": np.arange(4.0)}, rows, {"lambdas": [1, 2]})
+    t = pq.read_table(path)
+    assert t.column("score").to_pylist() == [0.0, 1.0, 2.0, 3.0] and t.num_rows == 4
+    assert t.column("theta").to_pylist() == compute_features(catalog, FeatureParams(), use_ray=False).column("theta").to_pylist()
+    assert json.loads(t.schema.metadata[b"activelo.lambdas"]) == [1, 2]
+    with pytest.raises(ActiveLOError, match="not the rows"):
+        rewrite_features(path, "k", {"score": np.zeros(4)}, rows[::-1].copy())
+    assert pq.read_table(path).column("score").to_pylist() == [0.0, 1.0, 2.0, 3.0]  # untouched
 
 
 @pytest.mark.ray

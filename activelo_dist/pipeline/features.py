@@ -142,35 +142,141 @@ def _with_row_index(catalog: pa.Table) -> pa.Table:
 
 def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = None, *, use_ray: bool = True,
                      concurrency: int | None = None, ray_cfg: RayConfig | None = None, rows_per_block: int | None = None) -> pa.Table:
-    """Features of every catalog row, in catalog order. ``use_ray=False`` runs in this process."""
+    """Features of every catalog row, in catalog order, as one table (``compute_features_to_file``
+    streams them into a file instead). ``use_ray=False`` runs in this process."""
     p = FeatureParams.from_any(params)
-    rows = _with_row_index(catalog)
-    batch = rows_per_batch(catalog, p.frame_stride, p.max_scan_pairs)
-    n = rows.num_rows
+    n = catalog.num_rows
     if n == 0:
         raise DataError("features: the catalog selection is empty; nothing to compute")
     t0 = time.perf_counter()
-    if not use_ray:
-        out = features_for_rows(rows, p.as_dict())
-    else:
-        import ray
-
-        from activelo_dist.pipeline.ray_utils import init_ray
-
-        init_ray(ray_cfg)
-        par = concurrency or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        # Small blocks so the heavy rows spread over every worker (≥ 4 blocks per worker).
-        per_block = rows_per_block or max(1, min(1000, math.ceil(n / (4 * par))))
-        blocks = [rows.slice(s, per_block) for s in range(0, n, per_block)]
-        ds: ray.data.Dataset = ray.data.from_arrow(blocks)
-        # ray's stubs take a one-argument UDF; params comes through fn_kwargs
-        ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",  # type: ignore[arg-type]
-                            fn_kwargs={"params": p.as_dict()}, num_cpus=1, concurrency=par)
-        parts = ray.get(list(ds.to_arrow_refs()))
-        out = pa.concat_tables([t.cast(FEATURES_SCHEMA) for t in parts if t.num_rows]) if parts else FEATURES_SCHEMA.empty_table()
-    out = out.sort_by("row_index")
+    parts = [t.cast(FEATURES_SCHEMA) for t in _feature_parts(catalog, p, use_ray, concurrency, ray_cfg, rows_per_block)]
+    out = (pa.concat_tables(parts) if parts else FEATURES_SCHEMA.empty_table()).sort_by("row_index")
     logger.info("features of %d sequences in %.1f s (%s)", n, time.perf_counter() - t0, "ray" if use_ray else "local")
     return out
+
+
+# Columns the driver needs of the features table (quarantine, Eq. 8-10 scores, intervals, budgets,
+# the result): everything else (the per-node lists above all) stays in the file.
+DRIVER_COLUMNS = ["row_index", "sequence_id", "error", "n_frames", "theta_std", "l_std", "v_mean", "v_std",
+                  "turn_speed_sum", "length_m", "s_o", "param_frame_stride"]
+
+
+def _file_meta(key: str, extra_meta: dict | None = None, base: dict | None = None) -> dict:
+    meta = dict(base or {})
+    meta[b"activelo.features_key"] = key.encode()
+    meta[b"activelo.written_by"] = b"activelo itss"
+    for k, v in (extra_meta or {}).items():
+        meta[f"activelo.{k}".encode()] = json.dumps(v, default=str).encode()
+    return meta
+
+
+def compute_features_to_file(catalog: pa.Table, params: FeatureParams | dict | None, path: str | Path, key: str, *,
+                             use_ray: bool = True, concurrency: int | None = None, ray_cfg: RayConfig | None = None,
+                             rows_per_block: int | None = None, columns: list[str] | None = None) -> pa.Table:
+    """``compute_features`` streamed into ``path`` (features.parquet in catalog order, ``key`` in its
+    metadata); returns only ``columns`` (default ``DRIVER_COLUMNS``) of it.
+
+    With Ray the blocks are written as they arrive (in order) and dropped, so the driver never
+    holds the whole table: its per-node lists are ~3 KB a sequence, ~3 GB at 10⁶ sequences, while
+    the driver's columns are ~0.1 KB. Written to a temporary name and renamed: a failed job leaves
+    no partial file.
+    """
+    p = FeatureParams.from_any(params)
+    cols = list(columns or DRIVER_COLUMNS)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    t0 = time.perf_counter()
+    n = catalog.num_rows
+    if n == 0:
+        raise DataError("features: the catalog selection is empty; nothing to compute")
+    narrow: list[pa.Table] = []
+    last, ordered = -1, True
+    try:
+        with pq.ParquetWriter(tmp, FEATURES_SCHEMA.with_metadata(_file_meta(key))) as writer:
+            for part in _feature_parts(catalog, p, use_ray, concurrency, ray_cfg, rows_per_block):
+                part = part.cast(FEATURES_SCHEMA).sort_by("row_index")
+                idx = part.column("row_index").to_numpy()
+                ordered = ordered and (len(idx) == 0 or idx[0] > last)  # blocks come in catalog order
+                last = max(last, int(idx[-1])) if len(idx) else last
+                writer.write_table(part)
+                narrow.append(part.select(cols).combine_chunks())
+        if not ordered:  # not expected (preserve_order); sorted here at the cost of the whole table once
+            logger.warning("features: blocks came out of catalog order; sorting %s in memory", path)
+            pq.write_table(pq.read_table(tmp).sort_by("row_index"), tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    out = pa.concat_tables(narrow) if narrow else FEATURES_SCHEMA.empty_table().select(cols)
+    if not ordered:
+        out = out.sort_by("row_index")
+    if out.num_rows != n:
+        raise ActiveLOError(f"features: {out.num_rows} rows came back for {n} catalog rows")
+    logger.info("features of %d sequences in %.1f s (%s) -> %s", n, time.perf_counter() - t0,
+                "ray" if use_ray else "local", path)
+    return out
+
+
+def _feature_parts(catalog: pa.Table, p: FeatureParams, use_ray: bool, concurrency: int | None,
+                   ray_cfg: RayConfig | None, rows_per_block: int | None):
+    """The feature rows of ``catalog`` as tables, in catalog order (Ray blocks as they finish)."""
+    rows = _with_row_index(catalog)
+    if not use_ray:
+        yield features_for_rows(rows, p.as_dict())
+        return
+    import ray
+
+    from activelo_dist.pipeline.ray_utils import init_ray
+
+    init_ray(ray_cfg)
+    n = rows.num_rows
+    batch = rows_per_batch(catalog, p.frame_stride, p.max_scan_pairs)
+    par = concurrency or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    per_block = rows_per_block or max(1, min(1000, math.ceil(n / (4 * par))))
+    ds: ray.data.Dataset = ray.data.from_arrow([rows.slice(s, per_block) for s in range(0, n, per_block)])
+    ds = ds.map_batches(features_for_rows, batch_size=min(batch, per_block), batch_format="pyarrow",  # type: ignore[arg-type]
+                        fn_kwargs={"params": p.as_dict()}, num_cpus=1, concurrency=par)
+    ds.context.execution_options.preserve_order = True  # blocks in input order: the file in catalog order
+    for part in ds.iter_batches(batch_size=None, batch_format="pyarrow"):
+        if isinstance(part, pa.Table) and part.num_rows:
+            yield part
+
+
+def rewrite_features(path: str | Path, key: str, columns: dict[str, np.ndarray], row_index: np.ndarray,
+                     extra_meta: dict | None = None, batch_rows: int = 65_536) -> Path:
+    """Rewrite features.parquet with ``columns`` (one value per row of ``row_index``, the file's rows
+    in file order) replaced or added, a batch of rows at a time (the per-node lists never all in
+    memory). Temporary name, renamed."""
+    path = Path(path)
+    src = pq.ParquetFile(path)
+    base = src.schema_arrow
+    keep = [f for f in base if f.name not in columns]
+    schema = pa.schema(keep + [pa.field(k, pa.array(v[:0]).type) for k, v in columns.items()],
+                       metadata=_file_meta(key, extra_meta, base.metadata))
+    keep_names = [f.name for f in keep]
+    n = src.metadata.num_rows
+    if len(row_index) != n:
+        raise ActiveLOError(f"{path}: {n} rows, {len(row_index)} expected")
+    for k, v in columns.items():
+        if len(v) != n:
+            raise ActiveLOError(f"{path}: column {k} has {len(v)} values for {n} rows")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    off = 0
+    try:
+        with pq.ParquetWriter(tmp, schema) as writer:
+            for b in src.iter_batches(batch_size=batch_rows, columns=[f.name for f in keep]):
+                m = b.num_rows
+                if not np.array_equal(b.column(keep_names.index("row_index")).to_numpy(), row_index[off:off + m]):
+                    raise ActiveLOError(f"{path}: rows {off}-{off + m} are not the rows the columns are for")
+                arrays = [*b.columns, *(pa.array(v[off:off + m]) for v in columns.values())]
+                writer.write_table(pa.Table.from_arrays(arrays, schema=schema))
+                off += m
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
 
 
 # ---------------------------------------------------------------------------------------------
@@ -210,22 +316,25 @@ def write_features(table: pa.Table, path: str | Path, key: str, extra_meta: dict
     return path
 
 
-def read_cached_features(path: str | Path, key: str) -> pa.Table | None:
-    """The cached per-sequence features if ``path`` holds them for this key, else None."""
+def read_cached_features(path: str | Path, key: str, columns: list[str] | None = None) -> pa.Table | None:
+    """The cached per-sequence features if ``path`` holds them for this key, else None; only
+    ``columns`` of them when given (the file is checked for every FEATURES_SCHEMA column either way)."""
     path = Path(path)
     if not path.is_file():
         return None
     try:
-        table = pq.read_table(path)
+        schema = pq.read_schema(path)
+        meta = schema.metadata or {}
+        if meta.get(b"activelo.features_key", b"").decode() != key:
+            logger.info("%s: features cache is for another catalog/parameters; recomputing", path)
+            return None
+        missing = [f.name for f in FEATURES_SCHEMA if f.name not in schema.names]
+        if missing:
+            logger.info("%s: features cache lacks columns %s; recomputing", path, missing)
+            return None
+        names = list(columns) if columns else [f.name for f in FEATURES_SCHEMA]
+        table = pq.read_table(path, columns=names)
     except (pa.ArrowInvalid, OSError) as exc:
         logger.warning("%s: unreadable features cache (%s); recomputing", path, exc)
         return None
-    meta = table.schema.metadata or {}
-    if meta.get(b"activelo.features_key", b"").decode() != key:
-        logger.info("%s: features cache is for another catalog/parameters; recomputing", path)
-        return None
-    missing = [f.name for f in FEATURES_SCHEMA if f.name not in table.column_names]
-    if missing:
-        logger.info("%s: features cache lacks columns %s; recomputing", path, missing)
-        return None
-    return table.select([f.name for f in FEATURES_SCHEMA]).cast(FEATURES_SCHEMA)
+    return table.cast(pa.schema([FEATURES_SCHEMA.field(c) for c in names]))

@@ -45,7 +45,13 @@ from activelo_dist.data.catalog import read_catalog
 from activelo_dist.data.features_io import FeatureParams, feature_params_from_config
 from activelo_dist.data.outputs import write_json
 from activelo_dist.errors import DataError, SelectionError
-from activelo_dist.pipeline.features import cache_key, compute_features, read_cached_features, write_features
+from activelo_dist.pipeline.features import (
+    DRIVER_COLUMNS,
+    cache_key,
+    compute_features_to_file,
+    read_cached_features,
+    rewrite_features,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -159,11 +165,13 @@ def _features_path(cfg: Config, out_path: Path, key: str) -> Path:
 
 def load_or_compute_features(cfg: Config, pool: pa.Table, features_path: Path, params: FeatureParams, key: str,
                              use_ray: bool = True) -> tuple[pa.Table, bool]:
-    cached = read_cached_features(features_path, key)
+    """The driver's columns (``DRIVER_COLUMNS``) of the pool's features, from the cache or computed
+    into it (``features_path``, written before the selection: a failed selection keeps them)."""
+    cached = read_cached_features(features_path, key, DRIVER_COLUMNS)
     if cached is not None:
         logger.info("features: reusing %s (%d sequences)", features_path, cached.num_rows)
         return cached, True
-    table = compute_features(pool, params, use_ray=use_ray, ray_cfg=cfg.ray)
+    table = compute_features_to_file(pool, params, features_path, key, use_ray=use_ray, ray_cfg=cfg.ray)
     return table, False
 
 
@@ -254,23 +262,21 @@ def _solve(cfg: Config, sc: _Scored, u: int):
                            time_limit_s=it.time_limit_s, mip_rel_gap=it.mip_rel_gap)
 
 
-def _feature_table(sc: _Scored, selected: np.ndarray) -> pa.Table:
-    """features.parquet: every pool row (quarantined ones too, so the cache stays complete) with
-    every quantity, the scores and cells (NaN / -1 where excluded), the selection flag."""
+def _feature_columns(sc: _Scored, selected: np.ndarray) -> dict[str, np.ndarray]:
+    """What features.parquet gets after the selection, per pool row (quarantined ones too, so the
+    cache stays complete): the scores and cells (NaN / -1 where excluded) and the selection flag."""
     sel_flag = np.zeros(sc.table.num_rows, dtype=bool)
     sel_flag[selected] = True
     where = np.flatnonzero(sc.usable)
-    out_table = sc.full
+    out = {}
     for name, arr, fill in (("length_share", None, np.nan), ("F_var", None, np.nan), ("F_impor", None, np.nan),
                             ("score", None, np.nan), ("so_interval", sc.so_cell, -1), ("v_interval", sc.v_cell, -1),
                             ("selected", sel_flag, False)):
         vals = _col(sc.table, name) if arr is None else np.asarray(arr)
         col = np.full(sc.full.num_rows, fill, dtype=vals.dtype if fill is not np.nan else np.float64)
         col[where] = vals
-        if name in out_table.column_names:
-            out_table = out_table.drop_columns([name])
-        out_table = out_table.append_column(name, pa.array(col))
-    return out_table
+        out[name] = col
+    return out
 
 
 @dataclass
@@ -378,8 +384,8 @@ def run_itss(cfg: Config, catalog_path: str | Path, u: int | None, out_path: str
     full, reused = load_or_compute_features(cfg, pool, features_path, params, key, use_ray=use_ray)
     sc = _score_pool(cfg, full, catalog_path)
     res = _solve(cfg, sc, u)
-    write_features(_feature_table(sc, res.selected), features_path, key,
-                   {"normalisation_stats": sc.stats, "lambdas": list(it.lambdas), "normalisation": it.normalisation})
+    rewrite_features(features_path, key, _feature_columns(sc, res.selected), sc.full.column("row_index").to_numpy(),
+                     {"normalisation_stats": sc.stats, "lambdas": list(it.lambdas), "normalisation": it.normalisation})
     result = _result(cfg, sc, res, u, params, features_path, reused, catalog_path)
     result.seconds = time.perf_counter() - t_start
     write_json(out_path, result.to_json(), "activelo itss")  # the selection is on disk before MLflow is tried

@@ -12,7 +12,7 @@ weighted coarse-to-fine (finest 1, each coarser level ``level_decay`` times the 
 The per-point weights of the net enter only through the solver, never the loss, so they cannot
 collapse to zero to cheat it and need no regulariser.
 
-``point_to_plane_residuals`` is the exact per-point quantity the AIS scorer (SRL) reuses.
+``point_to_plane_terms`` gives the exact per-point quantity the AIS scorer (SRL) reuses.
 """
 
 from __future__ import annotations
@@ -28,6 +28,9 @@ from activelo_dist.model.solver import transform
 
 if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
     from activelo_dist.config import TrainConfig
+
+# Reference clouds up to this size are searched by dense distances, larger ones by a k-d tree (CPU).
+TREE_MIN_POINTS = 64
 
 # Largest distance-matrix block (rows x target points) built at once; bounds memory at 8192 points.
 _NN_BLOCK = 1 << 22
@@ -53,7 +56,7 @@ def loss_params(train_cfg: TrainConfig) -> LossParams:
 
 def build_trees(ref: torch.Tensor) -> list | None:
     """k-d trees of ``ref [B, m, 3]`` on CPU (reused across pyramid levels); ``None`` on a GPU."""
-    if ref.device.type != "cpu" or ref.shape[1] <= 64:
+    if ref.device.type != "cpu" or ref.shape[1] <= TREE_MIN_POINTS:
         return None
     r = ref.detach().float().numpy()
     return [cKDTree(r[b]) for b in range(r.shape[0])]
@@ -67,7 +70,7 @@ def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | Non
     """
     B, n, _ = query.shape
     m = ref.shape[1]
-    if trees is None and query.device.type == "cpu" and m > 64:
+    if trees is None and query.device.type == "cpu" and m > TREE_MIN_POINTS:
         trees = build_trees(ref)
     if trees is not None:
         q = query.detach().float().cpu().numpy()

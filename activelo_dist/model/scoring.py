@@ -49,7 +49,7 @@ def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np
                        tree=None) -> np.ndarray:
     """|n · (T q_src − NN(T q_src))| for every source point. ``[N]``. ``tree``: a k-d tree of
     ``tgt_xyz`` (as float32) already built (the target scan's, ``with_tree``); built here otherwise."""
-    from activelo_dist.model.loss import point_to_plane_terms
+    from activelo_dist.model.loss import TREE_MIN_POINTS, point_to_plane_terms
 
     with torch.no_grad():
         r = point_to_plane_terms(
@@ -57,7 +57,7 @@ def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np
             torch.as_tensor(tgt_xyz[None], dtype=torch.float32),
             torch.as_tensor(tgt_normals[None], dtype=torch.float32),
             torch.as_tensor(T[None], dtype=torch.float32),
-            None if tree is None or len(tgt_xyz) <= 64 else [tree],
+            None if tree is None or len(tgt_xyz) <= TREE_MIN_POINTS else [tree],  # as build_trees
         )[0]
     return np.abs(r.detach().cpu().numpy()[0].astype(np.float64))
 

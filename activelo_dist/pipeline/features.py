@@ -301,21 +301,6 @@ def cache_key(catalog: pa.Table, params: FeatureParams) -> str:
     return hashlib.sha256(f"{catalog_key(catalog)}:{params.hash()}".encode()).hexdigest()[:16]
 
 
-def write_features(table: pa.Table, path: str | Path, key: str, extra_meta: dict | None = None) -> Path:
-    """Write features.parquet atomically; the cache key (and any extra JSON) go in the metadata."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    meta = dict(table.schema.metadata or {})
-    meta[b"activelo.features_key"] = key.encode()
-    meta[b"activelo.written_by"] = b"activelo itss"
-    for k, v in (extra_meta or {}).items():
-        meta[f"activelo.{k}".encode()] = json.dumps(v, default=str).encode()
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table.replace_schema_metadata(meta), tmp)
-    os.replace(tmp, path)
-    return path
-
-
 def read_cached_features(path: str | Path, key: str, columns: list[str] | None = None) -> pa.Table | None:
     """The cached per-sequence features if ``path`` holds them for this key, else None; only
     ``columns`` of them when given (the file is checked for every FEATURES_SCHEMA column either way)."""

@@ -223,7 +223,9 @@ class AISConfig(Section):
     # for the light stages around the actor pool on a 2-CPU machine.
     cpus_per_actor: float = Field(0.9, gt=0)
     # Frame pairs per forward batch of a scoring actor (each pair adds 1 + n_augmentations
-    # inputs); a pair's score is the same in any batch, larger batches share the per-op cost.
+    # inputs), and about the pairs per Ray Data batch; a pair's score is the same in any batch,
+    # larger batches share the per-op and per-batch costs (tiny scans of a few hundred points:
+    # 64 is ~15 % faster than 16, docs/cluster.md).
     batch_size: int = Field(16, ge=1)
 
 

@@ -273,12 +273,12 @@ def _scan_work_per_sequence(cfg, ckpt: Path, catalog, k: int = 32) -> float:
     sequences come in batches of the job's size (``rows_per_batch``), as an actor gets them."""
     from activelo_dist.model.scoring import SequenceScorer
     from activelo_dist.pipeline.features import rows_per_batch
-    from activelo_dist.pipeline.scoring import PAIRS_PER_BATCH, scorer_kwargs
+    from activelo_dist.pipeline.scoring import scorer_kwargs
 
     kw = scorer_kwargs(cfg, str(ckpt), 0, 0)
     kw["cache_root"] = None
     scorer = SequenceScorer(**kw, stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence)
-    per_batch = rows_per_batch(catalog, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, PAIRS_PER_BATCH)
+    per_batch = rows_per_batch(catalog, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, cfg.ais.batch_size)
     warm = min(per_batch, 2)
     sub = catalog.slice(0, k + warm).select(["root", "sequence_id"]).to_pydict()
     scorer({c: np.asarray(v[:warm]) for c, v in sub.items()})  # warm-up (torch, open3d)

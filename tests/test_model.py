@@ -21,6 +21,8 @@ from activelo_dist.model.net import (
     level_sizes,
     model_params,
     pyramid_graphs,
+    pyramid_graphs_torch,
+    scan_graphs,
 )
 from activelo_dist.model.solver import so3_exp as so3_exp_torch
 from activelo_dist.model.solver import solve_point_to_plane
@@ -173,6 +175,19 @@ def test_given_graphs_give_the_same_result_as_internal_ones():
         a = net(S, T, nS, nT)["T"]
         b = net(S, T, nS, nT, gs, gt)["T"]
     torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("n_points, levels", [(64, 2), (256, 2), (1000, 3), (2048, 4)])
+def test_scan_graphs_are_the_graphs_the_net_builds(n_points, levels):
+    """``scan_graphs`` (one tree per level, reused for the finer level's parents) gives exactly the
+    graphs of ``pyramid_graphs_torch`` on a batch of one, on the k-d tree and the dense paths alike."""
+    p = NetParams(levels=levels, min_level_points=8)
+    xyz = np.random.default_rng(n_points).normal(0, 10, (n_points, 3)).astype(np.float32)
+    a, b = scan_graphs(xyz, p), pyramid_graphs_torch(torch.from_numpy(xyz)[None], p)
+    for key in ("knn", "up"):
+        assert len(a[key]) == len(b[key]) == levels
+        for x, y in zip(a[key], b[key], strict=True):
+            assert x.dtype == y.dtype and torch.equal(x, y), key
 
 
 def test_stopped_pairs_reuse_their_neighbours_with_the_same_result(monkeypatch):

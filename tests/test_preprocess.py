@@ -14,6 +14,7 @@ from activelo_dist.data.preprocess import (
     PreprocessParams,
     ScanCache,
     crop_range,
+    eig_sym3,
     estimate_normals,
     frame_seed,
     preprocess_params,
@@ -74,6 +75,50 @@ def test_normals_agree_with_open3d_on_real_kitti(kitti_root):
     ours = estimate_normals(cloud, cloud[sel], 1.0, 30)
     cos = (ours * np.asarray(pcd.normals)[sel]).sum(1)
     assert np.mean(cos > 0.99) > 0.97
+
+
+def test_closed_form_eigen_matches_lapack_on_planes_lines_and_blobs():
+    """``eig_sym3`` against ``numpy.linalg.eigh`` on covariances of every kind a scan gives: planes
+    (the normal is defined), noisy lines and blobs, exact lines (λ1 = λ2: any normal orthogonal to
+    the line), all-zero and huge/tiny scales."""
+    rng = np.random.default_rng(0)
+    covs = []
+    for spread in ([1.0, 1.0, 1e-3], [2.0, 0.5, 0.01], [1.0, 1e-2, 1e-2], [1.0, 1.0, 1.0], [1e-8, 1e-8, 1e-11], [1e4, 3e3, 1.0]):
+        for _ in range(200):
+            Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            pts = rng.normal(size=(12, 3)) * np.asarray(spread) @ Q.T
+            covs.append(np.cov(pts.T, bias=True))
+    line = np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])  # rank one: an exact line
+    covs += [line, np.zeros((3, 3)), np.diag([0.0, 0.0, 5.0])]
+    C = np.stack(covs)
+    c6 = C[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    ev, v = eig_sym3(c6)
+    ev_ref, vec_ref = np.linalg.eigh(C)
+    scale = np.abs(C).reshape(len(C), 9).max(1)[:, None]
+    assert np.all(np.abs(ev - ev_ref) <= 1e-7 * np.maximum(scale, 1e-300))
+    assert np.allclose(np.linalg.norm(v, axis=1), 1.0)
+    # an eigenvector of the smallest eigenvalue wherever it is one: |A v - λ1 v| small
+    resid = np.linalg.norm(np.einsum("nij,nj->ni", C, v) - ev_ref[:, :1] * v, axis=1)
+    assert np.all(resid <= 1e-6 * np.maximum(scale[:, 0], 1e-300))
+    gap = (ev_ref[:, 1] - ev_ref[:, 0]) / np.maximum(ev_ref[:, 2], 1e-300)
+    defined = gap > 1e-3  # λ1 < λ2: the normal is unique up to sign
+    cos = np.abs((v * vec_ref[:, :, 0]).sum(1))
+    assert defined.sum() > 700 and cos[defined].min() > 1 - 1e-9
+
+
+def test_whole_cloud_normals_equal_those_of_per_point_queries():
+    """The dense target's normals (``query is cloud``: one pair search, a k query only where more
+    than ``max_nn`` neighbours lie within the radius) equal those of the per-point query path."""
+    rng = np.random.default_rng(5)
+    cloud = voxel_downsample(box_room(30000, seed=5)[:, :3].astype(np.float64), 0.3)
+    cloud = np.vstack([cloud, rng.uniform(-40, 40, (30, 3))])  # isolated echoes: fewer than 3 neighbours
+    for max_nn in (5, 30):
+        n_all, p_all = estimate_normals(cloud, cloud, 1.0, max_nn, return_planarity=True)
+        n_q, p_q = estimate_normals(cloud, cloud.copy(), 1.0, max_nn, return_planarity=True)  # per-point queries
+        assert np.allclose(p_all, p_q, atol=1e-9)
+        defined = p_q > 1e-3
+        assert defined.mean() > 0.5 and np.abs((n_all * n_q).sum(1))[defined].min() > 1 - 1e-9
+        assert np.array_equal(p_all[-30:], np.zeros(30)) and np.array_equal(n_all[-30:], n_q[-30:])
 
 
 def test_range_crop_ground_removal_and_padding():

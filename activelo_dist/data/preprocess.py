@@ -45,7 +45,7 @@ if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the con
 logger = logging.getLogger(__name__)
 
 # Bump when the algorithm changes in a way the parameters do not capture (invalidates caches).
-PREPROCESS_VERSION = 3
+PREPROCESS_VERSION = 4  # 4: closed-form 3x3 eigen-decomposition, pair search for the whole cloud
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ def voxel_downsample(xyz: np.ndarray, voxel_size_m: float) -> np.ndarray:
 
 
 def _neighbourhood_covariance(cloud: np.ndarray, query: np.ndarray, idx: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """``[n, 3, 3]`` covariance of each query's valid neighbours ``cloud[idx[i, valid[i]]]``.
+    """``[n, 6]`` covariance (xx, xy, xz, yy, yz, zz) of each query's valid neighbours ``cloud[idx[i, valid[i]]]``.
 
     Accumulated over the valid (query, neighbour) pairs only (``bincount``), not over the padded
     ``[n, k, 3]`` block: a 1 m radius on a 0.3 m voxel cloud keeps ~9 of the 30 requested
@@ -119,12 +119,86 @@ def _neighbourhood_covariance(cloud: np.ndarray, query: np.ndarray, idx: np.ndar
     rows, cols = np.nonzero(valid)
     d = cloud[idx[rows, cols]] - query[rows]  # [P, 3]
     cnt = np.maximum(np.bincount(rows, minlength=n), 1).astype(np.float64)
-    mean = np.stack([np.bincount(rows, d[:, a], n) for a in range(3)], 1) / cnt[:, None]
-    cov = np.empty((n, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            cov[:, a, b] = cov[:, b, a] = np.bincount(rows, d[:, a] * d[:, b], n) / cnt - mean[:, a] * mean[:, b]
-    return cov
+    mean = [np.bincount(rows, d[:, a], n) / cnt for a in range(3)]
+    return np.stack([np.bincount(rows, d[:, a] * d[:, b], n) / cnt - mean[a] * mean[b] for a, b in _UPPER], 1)
+
+
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the six entries of a symmetric 3x3, row-major
+
+
+def _cloud_covariance(cloud: np.ndarray, tree, radius_m: float, max_nn: int) -> tuple[np.ndarray, np.ndarray]:
+    """``([M, 6] covariance, [M] neighbour count)`` of every point's ``max_nn`` nearest cloud points
+    within ``radius_m`` (itself included), the same neighbourhoods as a ``query(k, radius)`` per point.
+
+    The whole cloud's normals (the dense target's) at a third of the cost of that query: every pair
+    within the radius comes from one ``query_pairs`` (each pair found once, added to both ends), and
+    only the points with more than ``max_nn`` such neighbours (dense ground) are queried for their
+    ``max_nn`` nearest.
+    """
+    M = len(cloud)
+    k = min(int(max_nn), M)
+    pr = tree.query_pairs(radius_m, output_type="ndarray")
+    i, j = pr[:, 0], pr[:, 1]
+    d = cloud[j] - cloud[i]  # offset of j from i; i's from j is -d, with the same products
+    count = 1 + np.bincount(i, minlength=M) + np.bincount(j, minlength=M)  # itself at offset 0
+    cnt = count.astype(np.float64)
+    mean = [(np.bincount(i, d[:, a], M) - np.bincount(j, d[:, a], M)) / cnt for a in range(3)]
+    cov = np.stack([(np.bincount(i, d[:, a] * d[:, b], M) + np.bincount(j, d[:, a] * d[:, b], M)) / cnt - mean[a] * mean[b]
+                    for a, b in _UPPER], 1)
+    over = np.flatnonzero(count > k)
+    if len(over):  # more than max_nn within the radius: the max_nn nearest only, as open3d's hybrid search
+        dist, idx = tree.query(cloud[over], k, distance_upper_bound=radius_m)
+        cov[over] = _neighbourhood_covariance(cloud, cloud[over], idx.reshape(len(over), k),
+                                              np.isfinite(dist).reshape(len(over), k))
+        count[over] = k
+    return cov, count
+
+
+def eig_sym3(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigen-decomposition of many symmetric 3x3 matrices in closed form, vectorised.
+
+    ``cov [n, 6]`` (xx, xy, xz, yy, yz, zz) -> ``(eigenvalues [n, 3] ascending, unit eigenvector of the
+    smallest [n, 3])``. The eigenvalues by the trigonometric formula of the characteristic cubic
+    (each matrix scaled by its largest entry first); the eigenvector as the longest cross product
+    of two rows of ``A - λ1 I`` (orthogonal to both, so to the other eigenvectors). ~5x faster
+    than ``numpy.linalg.eigh`` on a batch of 3x3s; the same normal (|cos| > 1 - 1e-9) wherever
+    λ1 < λ2. Where λ1 = λ2 (the neighbours lie on a line) the normal is any direction orthogonal
+    to the line, as with ``eigh`` (and planarity is 0 there); with no spread at all, any direction.
+    """
+    s = np.abs(cov).max(1)
+    s = np.where(s > 0, s, 1.0)
+    a00, a01, a02, a11, a12, a22 = (cov[:, c] / s for c in range(6))
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    phi = np.arccos(np.clip(det / (2.0 * np.where(p > 0, p, 1.0) ** 3), -1.0, 1.0)) / 3.0
+    l3 = q + 2.0 * p * np.cos(phi)
+    l1 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    l2 = 3.0 * q - l1 - l3
+    m00, m11, m22 = a00 - l1, a11 - l1, a22 - l1  # rows (m00, a01, a02), (a01, m11, a12), (a02, a12, m22)
+    cands = (
+        np.stack([a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01], 1),
+        np.stack([a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02], 1),
+        np.stack([m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02], 1),
+    )
+    v, nv = cands[0], (cands[0] * cands[0]).sum(1)
+    for c in cands[1:]:
+        nc = (c * c).sum(1)
+        longer = nc > nv
+        v, nv = np.where(longer[:, None], c, v), np.where(longer, nc, nv)
+    nv = np.sqrt(nv)
+    rows = np.stack([np.stack([m00, a01, a02], 1), np.stack([a01, m11, a12], 1), np.stack([a02, a12, m22], 1)], 1)
+    r2 = (rows * rows).sum(-1)  # [n, 3]
+    flat = nv <= 1e-9 * r2.max(1)  # the rows are parallel (an exact line) or zero (no spread at all)
+    if flat.any():  # then any direction orthogonal to the line (to the longest row) is an eigenvector
+        r = rows[flat, r2[flat].argmax(1)]  # [f, 3]
+        e = np.eye(3)[np.abs(r).argmin(1)]  # the axis least along r
+        o = np.cross(r, e)
+        on = np.linalg.norm(o, axis=1)
+        v[flat] = np.where((on > 0)[:, None], o / np.where(on > 0, on, 1.0)[:, None], np.array([0.0, 0.0, 1.0]))
+        nv[flat] = 1.0
+    return np.stack([l1, l2, l3], 1) * s[:, None], v / nv[:, None]
 
 
 def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_nn: int,
@@ -134,7 +208,9 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     the sensor at the origin. ``-> [n, 3]``.
 
     Only the sampled points need normals, so this runs on ``n_points`` queries instead of the whole
-    voxel cloud (~10x faster than open3d's all-points estimate on a KITTI scan, same normals).
+    voxel cloud (~10x faster than open3d's all-points estimate on a KITTI scan, same normals); when
+    ``query`` is ``cloud`` itself (the dense target) every neighbourhood comes from one pair search
+    (``_cloud_covariance``).
 
     ``return_planarity``: also ``(λ2 − λ1) / λ3 [n]`` of the neighbourhood covariance (eigenvalues
     λ1 <= λ2 <= λ3): ~1 on a plane, ~0 on a line (a single scan ring, where the normal is not
@@ -143,16 +219,18 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     from scipy.spatial import cKDTree
 
     k = min(int(max_nn), len(cloud))
-    dist, idx = cKDTree(cloud).query(query, k, distance_upper_bound=radius_m)
-    dist = dist.reshape(len(query), k)
-    idx = idx.reshape(len(query), k)
-    valid = np.isfinite(dist)  # missing neighbours come back as inf / index len(cloud)
-    cov = _neighbourhood_covariance(cloud, query, idx, valid)
-    evals, evecs = np.linalg.eigh(cov)
-    n = evecs[:, :, 0]  # eigenvector of the smallest eigenvalue
+    tree = cKDTree(cloud)
+    if query is cloud:
+        cov, count = _cloud_covariance(cloud, tree, radius_m, k)
+    else:
+        dist, idx = tree.query(query, k, distance_upper_bound=radius_m)
+        valid = np.isfinite(dist).reshape(len(query), k)  # missing neighbours come back as inf / index len(cloud)
+        cov = _neighbourhood_covariance(cloud, query, idx.reshape(len(query), k), valid)
+        count = valid.sum(1)
+    evals, n = eig_sym3(cov)  # n: eigenvector of the smallest eigenvalue
     n = np.where(((n * query).sum(1) > 0)[:, None], -n, n)  # towards the origin: n . (0 - p) > 0
     # Fewer than 3 neighbours: no plane; use the viewing direction instead.
-    bad = valid.sum(1) < 3
+    bad = count < 3
     if bad.any():
         v = -query[bad]
         n[bad] = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)

@@ -234,8 +234,34 @@ def pyramid_graphs_torch(xyz: torch.Tensor, params: NetParams) -> dict[str, list
 def scan_graphs(xyz: np.ndarray, params: NetParams) -> dict[str, list[torch.Tensor]]:
     """The pyramid graphs of one cloud ``xyz [N, 3]`` exactly as the net builds them for it in a batch
     (``pyramid_graphs_torch`` on a batch of one): for a caller that feeds the same cloud, or a rigid
-    motion of it (which keeps every distance), to several forward passes."""
-    return pyramid_graphs_torch(torch.as_tensor(np.asarray(xyz, dtype=np.float32))[None], params)
+    motion of it (which keeps every distance), to several forward passes.
+
+    The same searches as ``knn_indices`` makes (a k-d tree above ``_DENSE_KNN_MAX``, the dense
+    distances below), with each level's tree built once: its own kNN and the next finer level's
+    nearest-parent query both use it (``pyramid_graphs_torch`` builds it twice).
+    """
+    pts_all = np.asarray(xyz, dtype=np.float32)
+    N = len(pts_all)
+    out: dict[str, list[torch.Tensor]] = {"knn": [], "up": []}
+    prev = prev_tree = None
+    for n in level_sizes(N, params.levels, params.level_ratio, params.min_level_points):
+        pts = pts_all[stride_index_np(N, n)]
+        k = min(params.knn, n)
+        tree = cKDTree(pts) if n * n > _DENSE_KNN_MAX else None
+        if tree is not None:
+            knn = torch.from_numpy(tree.query(pts, k)[1].reshape(1, n, k).astype(np.int64))
+        else:
+            knn = knn_indices(torch.from_numpy(pts)[None], torch.from_numpy(pts)[None], k)
+        out["knn"].append(knn.transpose(1, 2).contiguous())
+        if prev is None:
+            up = torch.zeros(1, 0, dtype=torch.long)
+        elif prev_tree is not None and n * len(prev) > _DENSE_KNN_MAX:
+            up = torch.from_numpy(prev_tree.query(pts, 1)[1].reshape(1, n).astype(np.int64))
+        else:
+            up = knn_indices(torch.from_numpy(pts)[None], torch.from_numpy(prev)[None], 1)[..., 0]
+        out["up"].append(up)
+        prev, prev_tree = pts, tree
+    return out
 
 
 def stack_graphs(graphs: list[dict], reps: int = 1) -> dict[str, list[torch.Tensor]]:

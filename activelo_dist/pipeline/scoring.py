@@ -9,9 +9,9 @@ reduced in pair order inside one sequence, so the table does not depend on the n
 or the order of batches. The unit of work is a sequence, so nothing is shuffled (an all-to-all
 stage would need CPUs that a full actor pool holds on a small machine) and an actor's memory is
 bounded by one sequence's pair statistics plus two scans. A batch holds as many sequences as
-make about ``PAIRS_PER_BATCH`` pairs (one for real sequences of tens of pairs, tens for tiny
-ones): one sequence a batch cost several ms of Ray Data bookkeeping per sequence
-(benchmarks/pool_scale.py), more than scoring a short sequence.
+make about ``ais.batch_size`` pairs, the actor's forward batch (one for real sequences of tens
+of pairs, tens for tiny ones): one sequence a batch cost several ms of Ray Data bookkeeping per
+sequence (benchmarks/pool_scale.py), more than scoring a short sequence.
 """
 
 from __future__ import annotations
@@ -33,8 +33,6 @@ from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
 
 logger = logging.getLogger(__name__)
-
-PAIRS_PER_BATCH = 16  # frame pairs per Ray Data batch (each pair is 1 + c forward passes)
 
 SCORE_COLUMNS = ["sequence_id", "srl", "pil", "var_r", "var_t", "combined", "n_pairs", "round", "checkpoint_id"]
 
@@ -82,7 +80,7 @@ def score_sequences(
     else:
         ids = pa.array(list(sequence_ids), pa.string())
     sub = catalog.filter(pc.is_in(catalog.column("sequence_id"), value_set=ids))
-    batch = rows_per_batch(sub, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, PAIRS_PER_BATCH)
+    batch = rows_per_batch(sub, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, cfg.ais.batch_size)
     sub = sub.select(["root", "sequence_id"])
     n_actors = num_actors or cfg.ais.num_actors
     t0 = time.perf_counter()

@@ -188,11 +188,14 @@ def eig_sym3(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         longer = nc > nv
         v, nv = np.where(longer[:, None], c, v), np.where(longer, nc, nv)
     nv = np.sqrt(nv)
-    rows = np.stack([np.stack([m00, a01, a02], 1), np.stack([a01, m11, a12], 1), np.stack([a02, a12, m22], 1)], 1)
-    r2 = (rows * rows).sum(-1)  # [n, 3]
+    r2 = np.stack([m00 * m00 + a01 * a01 + a02 * a02, a01 * a01 + m11 * m11 + a12 * a12,
+                   a02 * a02 + a12 * a12 + m22 * m22], 1)  # squared row lengths [n, 3]
     flat = nv <= 1e-9 * r2.max(1)  # the rows are parallel (an exact line) or zero (no spread at all)
     if flat.any():  # then any direction orthogonal to the line (to the longest row) is an eigenvector
-        r = rows[flat, r2[flat].argmax(1)]  # [f, 3]
+        f = np.flatnonzero(flat)
+        rows = np.stack([np.stack([m00[f], a01[f], a02[f]], 1), np.stack([a01[f], m11[f], a12[f]], 1),
+                         np.stack([a02[f], a12[f], m22[f]], 1)], 1)  # [f, 3, 3], only where needed
+        r = rows[np.arange(len(f)), r2[f].argmax(1)]  # [f, 3]
         e = np.eye(3)[np.abs(r).argmin(1)]  # the axis least along r
         o = np.cross(r, e)
         on = np.linalg.norm(o, axis=1)

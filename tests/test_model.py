@@ -20,6 +20,7 @@ from activelo_dist.model.net import (
     estimate_normals,
     level_sizes,
     model_params,
+    neighbour_max,
     pyramid_graphs,
     pyramid_graphs_torch,
     scan_graphs,
@@ -202,9 +203,9 @@ def test_stopped_pairs_reuse_their_neighbours_with_the_same_result(monkeypatch):
     queried: list[int] = []
     real = net_mod.nearest_neighbours
 
-    def counting(query, ref, trees=None):
+    def counting(query, ref, trees=None, max_dist=None):
         queried.append(query.shape[0])
-        return real(query, ref, trees)
+        return real(query, ref, trees, max_dist)
 
     monkeypatch.setattr(net_mod, "nearest_neighbours", counting)
     with torch.no_grad():
@@ -215,6 +216,47 @@ def test_stopped_pairs_reuse_their_neighbours_with_the_same_result(monkeypatch):
         every = net(S, T, nS, nT, tgt_dense_xyz=D)["T"]
     assert torch.equal(reused, every)
     assert n_reused < sum(queried), (n_reused, queried)
+
+
+def test_neighbour_max_is_the_same_with_and_without_a_gradient():
+    """The inference path (a plain max) gives the values of the training path (arg-max, then one
+    gather); the training path's gradient reaches each winner once per (point, channel)."""
+    g = torch.Generator().manual_seed(2)
+    x = torch.randint(0, 5, (2, 40, 6), generator=g).float()  # small integers: many ties
+    idx = torch.randint(0, 40, (2, 8, 30), generator=g)
+    with torch.no_grad():
+        fast = neighbour_max(x, idx)
+    xg = x.clone().requires_grad_(True)
+    slow = neighbour_max(xg, idx)
+    assert torch.equal(fast, slow.detach())
+    assert torch.equal(fast, torch.stack([x[b][idx[b]].amax(0) for b in range(2)]))
+    slow.sum().backward()
+    assert float(xg.grad.sum()) == 2 * 30 * 6
+
+
+def test_pruned_dense_search_gives_the_same_poses(monkeypatch):
+    """``prune_far`` stops the dense iterations' tree searches at the gate: the poses are the same bit
+    for bit, although some points had no target point within the gate (so the bound did prune)."""
+    import activelo_dist.model.net as net_mod
+
+    S, T, nS, nT, _ = make_pairs(4, 256, seed=5)
+    D = torch.tensor(np.stack([scan_from(world_scene(5000), np.eye(4), 2048, 91 + k) for k in range(4)]))
+    net = small_net(dense_iterations=6, dense_max_corr_m=0.3).eval()
+    far: list[float] = []
+    real = net_mod.nearest_neighbours
+
+    def watching(query, ref, trees=None, max_dist=None):
+        idx, dist = real(query, ref, trees, max_dist)
+        far.append(float(torch.isinf(dist).float().mean()))
+        return idx, dist
+
+    monkeypatch.setattr(net_mod, "nearest_neighbours", watching)
+    with torch.no_grad():
+        plain = net(S, T, nS, nT, tgt_dense_xyz=D)["T"]
+        assert max(far) == 0.0
+        pruned = net(S, T, nS, nT, tgt_dense_xyz=D, prune_far=True)["T"]
+    assert torch.equal(plain, pruned)
+    assert max(far) > 0.01, far
 
 
 def test_training_drives_loss_down_and_pose_error_below_identity():

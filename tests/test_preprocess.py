@@ -213,3 +213,32 @@ def test_sample_normals_are_those_of_the_cloud_at_the_sampled_points(dense_max_p
     assert np.allclose(out["normals"], n, atol=1e-6) and np.allclose(out["planarity"], p, atol=1e-6)
     if dense_max_points:
         assert len(out["dense_xyz"]) == min(dense_max_points, len(cloud))
+
+
+@pytest.mark.parametrize("dense_max_points", [0, 300, 32768])
+def test_source_only_entry_holds_exactly_the_sample_of_the_full_one(tmp_path, dense_max_points):
+    """``get(dense=False)`` (a scan used only as a source) stores the sample without the dense target,
+    bit for bit the sample of the full entry; a full entry serves it when there is one, and a
+    sample-only one never serves a caller that needs the dense target."""
+    root = tmp_path / "pool"
+    write_scan(root, "a", 0, box_room(3000, seed=7))
+    write_scan(root, "a", 1, box_room(3000, seed=8))
+    params = PreprocessParams(n_points=128, dense_max_points=dense_max_points)
+    cache = ScanCache(tmp_path / "cache", params)
+    light = cache.get(root, "a", 0, dense=False)
+    assert not any(k.startswith("dense_") for k in light)
+    if dense_max_points:
+        assert cache.path(root, "a", 0, dense=False).is_file() and not cache.has(root, "a", 0)
+    full = cache.get(root, "a", 0)  # needs the dense target: computed, not the sample-only entry
+    assert cache.has(root, "a", 0) and ("dense_xyz" in full) == bool(dense_max_points)
+    for key in ("xyz", "normals", "planarity"):
+        np.testing.assert_array_equal(light[key], full[key])
+        np.testing.assert_array_equal(light[key], ScanCache(None, params).compute(root, "a", 0, dense=False)[key])
+    # a full entry serves a source request (read, not recomputed); it comes back without its dense arrays
+    full1 = cache.get(root, "a", 1)
+    mtime = cache.path(root, "a", 1).stat().st_mtime_ns
+    src1 = cache.get(root, "a", 1, dense=False)
+    assert cache.path(root, "a", 1).stat().st_mtime_ns == mtime and not any(k.startswith("dense_") for k in src1)
+    np.testing.assert_array_equal(src1["normals"], full1["normals"])
+    if dense_max_points:
+        assert not cache.path(root, "a", 1, dense=False).exists()

@@ -45,7 +45,9 @@ if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the con
 logger = logging.getLogger(__name__)
 
 # Bump when the algorithm changes in a way the parameters do not capture (invalidates caches).
-PREPROCESS_VERSION = 4  # 4: closed-form 3x3 eigen-decomposition, pair search for the whole cloud
+# 4: closed-form 3x3 eigen-decomposition, pair search for the whole cloud; 5: the sample's normals
+# always from per-point queries (a source-only entry and a full one then hold the same sample)
+PREPROCESS_VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -205,7 +207,7 @@ def eig_sym3(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_nn: int,
-                     return_planarity: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+                     return_planarity: bool = False, tree=None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """PCA normals at ``query [n, 3]`` from the neighbourhood in ``cloud [M, 3]`` (the ``max_nn``
     nearest points within ``radius_m``, as open3d's ``KDTreeSearchParamHybrid``), oriented towards
     the sensor at the origin. ``-> [n, 3]``.
@@ -218,11 +220,12 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     ``return_planarity``: also ``(λ2 − λ1) / λ3 [n]`` of the neighbourhood covariance (eigenvalues
     λ1 <= λ2 <= λ3): ~1 on a plane, ~0 on a line (a single scan ring, where the normal is not
     defined) and in a blob, 0 where fewer than 3 neighbours exist (an isolated echo, e.g. a flake).
+    ``tree``: a ``cKDTree`` of ``cloud`` already built (built here otherwise).
     """
     from scipy.spatial import cKDTree
 
     k = min(int(max_nn), len(cloud))
-    tree = cKDTree(cloud)
+    tree = cKDTree(cloud) if tree is None else tree
     if query is cloud:
         cov, count = _cloud_covariance(cloud, tree, radius_m, k)
     else:
@@ -284,17 +287,17 @@ def preprocess_scan(
     rng = np.random.default_rng(seed)
     pick = sample_fixed(len(cloud), int(n_points), rng)
     sel = cloud[pick]
-    whole = 0 < dense_max_points and len(cloud) <= dense_max_points  # the dense target is the whole cloud
-    if whole:  # the sample's normals are the whole cloud's at the sampled points (each is per point)
-        dn, dp = estimate_normals(cloud, cloud, normal_radius_m, normal_max_nn, return_planarity=True)
-        normals, planarity = dn[pick], dp[pick]
-    else:
-        normals, planarity = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn, return_planarity=True)
+    # The sample's normals always from per-point queries, whether or not a dense target follows:
+    # a source-only scan (``dense_max_points=0``) then holds exactly the sample of a full one.
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(cloud)
+    normals, planarity = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn, return_planarity=True, tree=tree)
     out = {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32), "planarity": planarity.astype(np.float32)}
     if dense_max_points > 0:
+        whole = len(cloud) <= dense_max_points  # the dense target is the whole cloud
         dense = cloud if whole else cloud[np.sort(rng.choice(len(cloud), int(dense_max_points), replace=False))]
-        if not whole:
-            dn, dp = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn, return_planarity=True)
+        dn, dp = estimate_normals(cloud, dense, normal_radius_m, normal_max_nn, return_planarity=True, tree=tree)
         out["dense_xyz"] = dense.astype(np.float32)
         out["dense_normals"] = dn.astype(np.float32)
         out["dense_planarity"] = dp.astype(np.float32)
@@ -338,43 +341,72 @@ class ScanCache:
     def __reduce__(self):  # picklable into Ray tasks/actors
         return (_rebuild_cache, (None if self.dir is None else str(self.dir.parent), self.params.to_dict(), self.point_columns))
 
-    def path(self, root: str | Path, sequence_id: str, frame: int) -> Path | None:
+    def path(self, root: str | Path, sequence_id: str, frame: int, dense: bool = True) -> Path | None:
+        """Where the scan's entry lies: ``<frame>.npz`` (full), ``<frame>.src.npz`` (``dense=False``: the
+        sample only, for a scan used only as a source; ``dense_max_points > 0`` only)."""
         if self.dir is None:
             return None
         # a checked id: "../x" would put cache files outside the cache folder
-        return self.dir / _root_tag(root) / check_sequence_id(sequence_id, str(root)) / f"{int(frame):06d}.npz"
+        folder = self.dir / _root_tag(root) / check_sequence_id(sequence_id, str(root))
+        return folder / (f"{int(frame):06d}.npz" if dense or not self._has_dense else f"{int(frame):06d}.src.npz")
 
-    def compute(self, root: str | Path, sequence_id: str, frame: int) -> dict:
+    @property
+    def _has_dense(self) -> bool:
+        return self.params.dense_max_points > 0
+
+    def compute(self, root: str | Path, sequence_id: str, frame: int, dense: bool = True) -> dict:
+        """The preprocessed scan, computed (no cache). ``dense=False``: without the dense target, at
+        a fraction of the cost; its sample (xyz, normals, planarity) is exactly that of the full one."""
         src = scan_file(root, sequence_id, frame)
         pts = read_scan(src, self.point_columns)
+        kw = {**self.params.to_dict(), "seed": frame_seed(self.params.seed, sequence_id, frame)}
+        if not dense:
+            kw["dense_max_points"] = 0
         try:
-            return preprocess_scan(pts, **{**self.params.to_dict(), "seed": frame_seed(self.params.seed, sequence_id, frame)})
+            return preprocess_scan(pts, **kw)
         except DataError as exc:
             raise DataError(f"{src} (sequence {sequence_id}, frame {frame}): {exc}") from None
 
-    def get(self, root: str | Path, sequence_id: str, frame: int) -> dict:
-        """The preprocessed scan; computed and stored on a miss (or when the scan file changed)."""
-        path = self.path(root, sequence_id, frame)
+    def _load(self, path: Path | None, stamp: np.ndarray) -> dict | None:
+        if path is None or not path.exists():
+            return None
+        try:
+            with np.load(path) as z:
+                if np.array_equal(z["stamp"], stamp) and z["xyz"].shape == (self.params.n_points, 3):
+                    return {k: z[k] for k in z.files if k != "stamp"}
+        except (OSError, ValueError, KeyError) as exc:
+            logger.warning("%s: unreadable cache entry, recomputing (%s)", path, exc)
+        return None
+
+    def get(self, root: str | Path, sequence_id: str, frame: int, dense: bool = True) -> dict:
+        """The preprocessed scan; computed and stored on a miss (or when the scan file changed).
+
+        ``dense=False`` (a scan used only as a source, e.g. by AIS scoring): the sample only is
+        needed, so a full entry serves if there is one, else a sample-only entry is computed and
+        stored beside where the full one would be (its dense arrays are then absent).
+        """
         src = scan_file(root, sequence_id, frame)
         try:
             st = src.stat()
         except FileNotFoundError:
             raise DataError(f"{src}: scan file not found (sequence {sequence_id}, frame {frame})") from None
         stamp = np.array([st.st_size, st.st_mtime_ns], dtype=np.int64)
-        if path is not None and path.exists():
-            try:
-                with np.load(path) as z:
-                    if np.array_equal(z["stamp"], stamp) and z["xyz"].shape == (self.params.n_points, 3):
-                        return {k: z[k] for k in z.files if k != "stamp"}
-            except (OSError, ValueError, KeyError) as exc:
-                logger.warning("%s: unreadable cache entry, recomputing (%s)", path, exc)
-        out = self.compute(root, sequence_id, frame)
+        full = self.path(root, sequence_id, frame)
+        hit = self._load(full, stamp)
+        light = not dense and self._has_dense
+        if hit is None and light:
+            hit = self._load(self.path(root, sequence_id, frame, dense=False), stamp)
+        if hit is not None:
+            return {k: v for k, v in hit.items() if not k.startswith("dense_")} if light else hit
+        out = self.compute(root, sequence_id, frame, dense=not light)
+        path = self.path(root, sequence_id, frame, dense=not light)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             _atomic_write_npz(path, **out, stamp=stamp)
         return out
 
     def has(self, root: str | Path, sequence_id: str, frame: int) -> bool:
+        """A full entry exists (what training needs; a sample-only one does not count)."""
         path = self.path(root, sequence_id, frame)
         return path is not None and path.exists()
 

@@ -156,7 +156,8 @@ def predict_pairs(
     out = model(t(src_batch), t(tgt_batch), t(src_normals), t(tgt_normals),
                 tgt_dense_xyz=dense.get("tgt_dense_xyz"), tgt_dense_normals=dense.get("tgt_dense_normals"),
                 tgt_trees=dense.get("tgt_trees"), T_init=T0, src_planarity=t(src_planarity),
-                tgt_dense_planarity=dense.get("tgt_dense_planarity"), src_graphs=src_graphs, tgt_graphs=tgt_graphs)
+                tgt_dense_planarity=dense.get("tgt_dense_planarity"), src_graphs=src_graphs, tgt_graphs=tgt_graphs,
+                prune_far=True)  # the pose only is kept: the same T, fewer search steps
     model.train(was_training)
     return out["T"].double().cpu().numpy()
 

@@ -63,10 +63,13 @@ def build_trees(ref: torch.Tensor) -> list | None:
 
 
 @torch.no_grad()
-def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | None = None):
+def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | None = None, max_dist: float | None = None):
     """Nearest ``ref`` point of each query point. ``[B,n,3],[B,m,3] -> (idx [B,n], dist [B,n])``.
 
     k-d trees on CPU (``trees`` from ``build_trees`` or built here); blocked dense distances on a GPU.
+    ``max_dist`` (k-d trees only; a caller that gates its matches anyway): a point with no ``ref``
+    point within it gets ``dist = inf`` and ``idx = 0`` instead of its true neighbour, and the
+    search skips the rest of the tree for it (~20 % faster); every other point's answer is the same.
     """
     B, n, _ = query.shape
     m = ref.shape[1]
@@ -76,8 +79,11 @@ def nearest_neighbours(query: torch.Tensor, ref: torch.Tensor, trees: list | Non
         q = query.detach().float().cpu().numpy()
         dist = np.empty((B, n), dtype=np.float32)
         idx = np.empty((B, n), dtype=np.int64)
+        bound = np.inf if max_dist is None else float(max_dist)
         for b in range(B):
-            dist[b], idx[b] = trees[b].query(q[b], 1)
+            dist[b], idx[b] = trees[b].query(q[b], 1, distance_upper_bound=bound)
+        if max_dist is not None:
+            idx[~np.isfinite(dist)] = 0  # "none within the bound" comes back as index len(ref)
         return torch.from_numpy(idx).to(query.device), torch.from_numpy(dist).to(query.device)
     rows = max(1, _NN_BLOCK // max(1, m * B))
     idx_blocks: list[torch.Tensor] = []

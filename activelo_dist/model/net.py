@@ -140,8 +140,11 @@ def neighbour_max(x: torch.Tensor, idx_kn: torch.Tensor) -> torch.Tensor:
     """Channel-wise max of ``x [B, m, C]`` over each point's neighbours ``idx_kn [B, k, n]`` -> ``[B, n, C]``.
 
     The arg-max is found without autograd and the winners are gathered once, so the backward
-    pass is a scatter of ``[B, n, C]`` instead of a mask over ``[B, k, n, C]``.
+    pass is a scatter of ``[B, n, C]`` instead of a mask over ``[B, k, n, C]``. Without a gradient
+    to route (inference) the max itself is the answer: the same values, a third of the work.
     """
+    if not (torch.is_grad_enabled() and x.requires_grad):
+        return gather_points(x, idx_kn).amax(1)
     with torch.no_grad():
         nb = gather_points(x, idx_kn)  # [B, k, n, C]
         best = nb.amax(1, keepdim=True)  # reductions over the outer dim vectorise; argmax does not
@@ -405,17 +408,17 @@ def _small(dT: torch.Tensor, tol_m: float, tol_rad: float) -> torch.Tensor:
     return (dT[:, :3, 3].norm(dim=-1) < tol_m) & (torch.arccos(c) < tol_rad)
 
 
-def _dense_neighbours(query, ref, trees, moved, idx, dist):
+def _dense_neighbours(query, ref, trees, moved, idx, dist, max_dist=None):
     """``nearest_neighbours`` of the rows that ``moved``; the other rows keep ``idx``/``dist`` of their
     last query (same pose, same k-d tree: the same answer). Without trees (an accelerator) every
-    row is queried."""
+    row is queried. ``max_dist``: as ``nearest_neighbours``."""
     if idx is None or trees is None or bool(moved.all()):
-        return nearest_neighbours(query, ref, trees)
+        return nearest_neighbours(query, ref, trees, max_dist)
     rows = torch.nonzero(moved).flatten()
     if len(rows) == 0:
         return idx, dist
     sel = rows.tolist()
-    i_m, d_m = nearest_neighbours(query[rows], ref[rows], [trees[b] for b in sel])
+    i_m, d_m = nearest_neighbours(query[rows], ref[rows], [trees[b] for b in sel], max_dist)
     idx, dist = idx.clone(), dist.clone()
     idx[rows], dist[rows] = i_m, d_m
     return idx, dist
@@ -482,6 +485,7 @@ class OdometryNet(nn.Module):
         T_init: torch.Tensor | None = None,
         src_planarity: torch.Tensor | None = None,
         tgt_dense_planarity: torch.Tensor | None = None,
+        prune_far: bool = False,
     ) -> dict:
         """``src`` = later frame j, ``tgt`` = earlier frame i (``[B, N, 3]`` or ``[N, 3]``).
 
@@ -492,6 +496,10 @@ class OdometryNet(nn.Module):
         sample itself); ``tgt_trees``: k-d trees of it (CPU; built here when absent); ``T_init
         [B, 4, 4]``: the starting pose (default identity); ``src_planarity [B, N]`` /
         ``tgt_dense_planarity [B, M]``: neighbourhood planarity from preprocessing (default 1).
+        ``prune_far`` (inference, for callers that use the pose only): the dense iterations' k-d tree
+        searches stop at the gate ``dense_max_corr_m``. A point beyond it contributes nothing to the
+        solve either way, so ``T`` is the same bit for bit, ~20 % fewer search steps; only the final
+        ``weights`` of such points differ (computed against another target point).
         """
         p = self.params
         if src_xyz.dim() == 2:
@@ -562,10 +570,13 @@ class OdometryNet(nn.Module):
         # stopped keeps its pose, hence its neighbours, which are then reused instead of re-found)
         moved = active
         idx = dist = None
+        # the search bound: just above the gate, so that every distance the float32 gate would pass
+        # (``dist <= dense_max_corr_m``) is still found
+        bound = p.dense_max_corr_m * (1.0 + 1e-6) if prune_far and not self.training else None
         for it in range(K):
             ps_w = transform(T, p_fine)
             ns_w = rotate(T, n_fine)
-            idx, dist = _dense_neighbours(ps_w.detach(), tgt_dense_xyz, tgt_trees, moved, idx, dist)
+            idx, dist = _dense_neighbours(ps_w.detach(), tgt_dense_xyz, tgt_trees, moved, idx, dist, bound)
             q = gather_points(tgt_dense_xyz, idx)  # [B, n, 3]
             n_q = gather_points(tgt_dense_normals, idx)
             plan_q = ones if plan_tgt is None else torch.gather(plan_tgt, 1, idx)

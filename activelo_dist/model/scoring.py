@@ -253,18 +253,24 @@ class PairScorer:
         return self.score_pair_rows(batch)
 
     def _scan(self, memo: dict, root: str, sid: str, frame: int, tree: bool) -> dict:
+        """A scan of this chunk: as a target (``tree``) with its dense cloud and k-d tree, as a source
+        with its sample only (``ScanCache.get(dense=False)``: no dense normals to compute or store)."""
         from activelo_dist.model.infer import with_tree
 
         key = (root, sid, frame)
-        if key not in memo:
-            memo[key] = self.cache.get(root, sid, frame)
-            if self.net_params is not None:
+        have = memo.get(key)
+        if have is None or (tree and "dense_xyz" not in have and self.cache.params.dense_max_points > 0):
+            scan = self.cache.get(root, sid, frame, dense=tree)
+            if have is not None and "graphs" in have:  # the same sample: its graphs stay
+                scan["graphs"] = have["graphs"]
+            elif self.net_params is not None:
                 from activelo_dist.model.net import scan_graphs
 
-                memo[key] = {**memo[key], "graphs": scan_graphs(memo[key]["xyz"], self.net_params)}
-        if tree:
-            memo[key] = with_tree(memo[key])
-        return memo[key]
+                scan = {**scan, "graphs": scan_graphs(scan["xyz"], self.net_params)}
+            memo[key] = have = scan
+        if tree and "tree" not in have:
+            memo[key] = have = with_tree(have)
+        return have
 
     def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair."""

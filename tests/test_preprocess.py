@@ -242,3 +242,23 @@ def test_source_only_entry_holds_exactly_the_sample_of_the_full_one(tmp_path, de
     np.testing.assert_array_equal(src1["normals"], full1["normals"])
     if dense_max_points:
         assert not cache.path(root, "a", 1, dense=False).exists()
+
+
+def test_scan_entry_format_round_trips_and_refuses_other_files(tmp_path):
+    from activelo_dist.data.preprocess import read_scan_arrays, write_scan_arrays
+
+    arrays = {"xyz": np.arange(12, dtype=np.float32).reshape(4, 3), "stamp": np.array([5, 7], np.int64),
+              "empty": np.zeros((0, 3), np.float32)}
+    write_scan_arrays(tmp_path / "a.scan", arrays)
+    back = read_scan_arrays(tmp_path / "a.scan")
+    assert list(back) == list(arrays)
+    for k, v in arrays.items():
+        assert back[k].dtype == v.dtype and np.array_equal(back[k], v)
+    back["xyz"][0, 0] = 9.0  # writable, like np.load's arrays
+    whole = (tmp_path / "a.scan").read_bytes()
+    for bad in (b"not a scan file", whole[:-4], whole + b"\0"):
+        (tmp_path / "b.scan").write_bytes(bad)
+        with pytest.raises(ValueError):
+            read_scan_arrays(tmp_path / "b.scan")
+    with pytest.raises(ValueError, match="dtype"):
+        write_scan_arrays(tmp_path / "c.scan", {"o": np.array([object()])})

@@ -81,7 +81,7 @@ def test_train_continue_and_mlflow(ray_local, pool, tmp_path):
     assert {"model_state", "model_config", "preprocess", "optimizer_state", "global_epoch"} <= set(ck1)
     assert ck1["preprocess"]["n_points"] == 128 and ck1["model_config"]["levels"] == 2
     # Scans were preprocessed once into the shared cache under the storage root.
-    assert len(list((tmp_path / "runs" / "cache").rglob("*.npz"))) == 2 * N_FRAMES
+    assert len(list((tmp_path / "runs" / "cache").rglob("*.scan"))) == 2 * N_FRAMES
 
     # Next round: continue weights, optimizer and the global epoch (lr drops at global epoch 2).
     r2 = train_model(cfg, catalog, ["a"], epochs=1, init_checkpoint=r1.checkpoint, run_name="r1",

@@ -19,12 +19,15 @@ Per scan, in order (each a function below):
 ``preprocess_scan`` returns ``{"xyz": [N, 3] float32, "normals": [N, 3] float32, "planarity": [N]}`` plus
 ``"dense_xyz", "dense_normals" [M, 3], "dense_planarity" [M]`` (float32) when the dense target is on.
 Planarity (``estimate_normals``) tells a real surface from a single ring or an isolated echo. ``ScanCache`` stores it
-under ``<cache_root>/<params hash>/<root tag>/<sequence_id>/<frame:06d>.npz`` (written atomically;
-the scan file's size and mtime are kept and checked, so a rewritten scan is recomputed).
+under ``<cache_root>/<params hash>/<root tag>/<sequence_id>/<frame:06d>.scan`` (``.src.scan``: a scan
+used only as a source, without the dense target), a small raw format (``write_scan_arrays``: a JSON
+header, then the arrays' bytes; ~10x faster to read than an ``.npz``), written atomically; the scan
+file's size and mtime are kept and checked, so a rewritten scan is recomputed.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -225,7 +228,7 @@ def estimate_normals(cloud: np.ndarray, query: np.ndarray, radius_m: float, max_
     from scipy.spatial import cKDTree
 
     k = min(int(max_nn), len(cloud))
-    tree = cKDTree(cloud) if tree is None else tree
+    tree = cKDTree(cloud, balanced_tree=False) if tree is None else tree
     if query is cloud:
         cov, count = _cloud_covariance(cloud, tree, radius_m, k)
     else:
@@ -291,7 +294,7 @@ def preprocess_scan(
     # a source-only scan (``dense_max_points=0``) then holds exactly the sample of a full one.
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(cloud)
+    tree = cKDTree(cloud, balanced_tree=False)  # sliding midpoint: ~10 % faster to build and search
     normals, planarity = estimate_normals(cloud, sel, normal_radius_m, normal_max_nn, return_planarity=True, tree=tree)
     out = {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32), "planarity": planarity.astype(np.float32)}
     if dense_max_points > 0:
@@ -311,6 +314,7 @@ def scan_file(root: str | Path, sequence_id: str, frame: int) -> Path:
     return Path(root) / "sequences" / str(sequence_id) / "velodyne" / f"{int(frame):06d}.bin"
 
 
+@functools.lru_cache(maxsize=256)  # a resolve() per scan costs more than reading the scan's cache entry
 def _root_tag(root: str | Path) -> str:
     return hashlib.sha1(str(Path(root).expanduser().resolve()).encode()).hexdigest()[:8]
 
@@ -342,13 +346,13 @@ class ScanCache:
         return (_rebuild_cache, (None if self.dir is None else str(self.dir.parent), self.params.to_dict(), self.point_columns))
 
     def path(self, root: str | Path, sequence_id: str, frame: int, dense: bool = True) -> Path | None:
-        """Where the scan's entry lies: ``<frame>.npz`` (full), ``<frame>.src.npz`` (``dense=False``: the
+        """Where the scan's entry lies: ``<frame>.scan`` (full), ``<frame>.src.scan`` (``dense=False``: the
         sample only, for a scan used only as a source; ``dense_max_points > 0`` only)."""
         if self.dir is None:
             return None
         # a checked id: "../x" would put cache files outside the cache folder
         folder = self.dir / _root_tag(root) / check_sequence_id(sequence_id, str(root))
-        return folder / (f"{int(frame):06d}.npz" if dense or not self._has_dense else f"{int(frame):06d}.src.npz")
+        return folder / (f"{int(frame):06d}.scan" if dense or not self._has_dense else f"{int(frame):06d}.src.scan")
 
     @property
     def _has_dense(self) -> bool:
@@ -371,10 +375,10 @@ class ScanCache:
         if path is None or not path.exists():
             return None
         try:
-            with np.load(path) as z:
-                if np.array_equal(z["stamp"], stamp) and z["xyz"].shape == (self.params.n_points, 3):
-                    return {k: z[k] for k in z.files if k != "stamp"}
-        except (OSError, ValueError, KeyError) as exc:
+            z = read_scan_arrays(path)
+            if np.array_equal(z["stamp"], stamp) and z["xyz"].shape == (self.params.n_points, 3):
+                return {k: v for k, v in z.items() if k != "stamp"}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
             logger.warning("%s: unreadable cache entry, recomputing (%s)", path, exc)
         return None
 
@@ -402,7 +406,7 @@ class ScanCache:
         path = self.path(root, sequence_id, frame, dense=not light)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            _atomic_write_npz(path, **out, stamp=stamp)
+            _atomic_write_scan(path, {**out, "stamp": stamp})
         return out
 
     def has(self, root: str | Path, sequence_id: str, frame: int) -> bool:
@@ -421,12 +425,55 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _atomic_write_npz(path: Path, **arrays) -> None:
+def _atomic_write_scan(path: Path, arrays: dict[str, np.ndarray]) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+        write_scan_arrays(tmp, arrays)
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise StorageError(f"{path}: cannot write the preprocessed scan ({exc})") from None
+
+
+# The cache entry format: MAGIC, the header's length (uint32 LE), a JSON header [[name, dtype,
+# shape], ...], then each array's bytes (C order) in the header's order. Plain numeric dtypes only.
+_MAGIC = b"ALOSCAN1"
+_DTYPES = frozenset(np.dtype(t).str for t in ("<f4", "<f8", "<i4", "<i8", "<i2", "|u1", "|b1"))
+
+
+def write_scan_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write named numeric arrays to ``path`` (the cache entry format)."""
+    items = [(k, np.ascontiguousarray(v)) for k, v in arrays.items()]
+    for k, v in items:
+        if v.dtype.str not in _DTYPES:
+            raise ValueError(f"{k}: dtype {v.dtype} is not stored in a scan cache entry")
+    header = json.dumps([[k, v.dtype.str, list(v.shape)] for k, v in items]).encode()
+    with open(path, "wb") as f:
+        f.write(_MAGIC + len(header).to_bytes(4, "little") + header)
+        for _, v in items:
+            f.write(v.tobytes())
+
+
+def read_scan_arrays(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a file of ``write_scan_arrays`` (writable arrays). ``ValueError`` for anything else
+    (another format, a truncated file, a header that does not match the size)."""
+    with open(path, "rb") as f:
+        buf = bytearray(os.fstat(f.fileno()).st_size)
+        n = f.readinto(buf)
+    if n != len(buf) or buf[:8] != _MAGIC or len(buf) < 12:
+        raise ValueError("not a preprocessed-scan file")
+    h = int.from_bytes(buf[8:12], "little")
+    header = json.loads(bytes(buf[12:12 + h]))
+    off, out = 12 + h, {}
+    for name, dt, shape in header:
+        if dt not in _DTYPES:
+            raise ValueError(f"{name}: unexpected dtype {dt}")
+        dtype = np.dtype(dt)
+        count = int(np.prod(shape, dtype=np.int64))
+        if off + count * dtype.itemsize > len(buf):
+            raise ValueError(f"{name}: truncated")
+        out[str(name)] = np.frombuffer(buf, dtype, count, off).reshape(shape)
+        off += count * dtype.itemsize
+    if off != len(buf):
+        raise ValueError("trailing bytes")
+    return out

@@ -187,3 +187,16 @@ def test_distributed_quarantine_matches_in_process(tmp_path, ray_local):
     assert good_ray.equals(good_local) and good_ray.num_rows == 10
     with pytest.raises(DataError, match=r"sequence p0000004 .*not usable: .*000001\.bin: size 10 bytes"):
         quarantine_pool(catalog, strict=True, use_ray=True)
+
+
+def test_scoring_work_benchmark_measures_cold_and_warm_cache(tmp_path):
+    """benchmarks/scoring_work.py, small: the cold pass (preprocessing + cache writes) costs more
+    than the warm one (cache reads), both are real CPU figures, and the cache it wrote is gone."""
+    out = subprocess.run([sys.executable, "benchmarks/scoring_work.py", "--work", str(tmp_path / "w"), "--batches", "2",
+                          "--set", "ais.batch_size=4"], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert Path(res["package"]).name == "activelo_dist"  # the package it imported (for side-by-side runs)
+    assert res["cold_ms_per_seq"] > res["warm_ms_per_seq"] > 0
+    assert res["cache_kb_per_seq"] > 1
+    assert not (tmp_path / "w" / "scoring_work_cache").exists()

@@ -250,3 +250,37 @@ def test_scores_with_per_scan_graphs_equal_those_the_net_builds(snow_pair_pool, 
     for key in ("srl", "pil", "var_r", "var_t", "n_pairs"):
         assert np.array_equal(a[key], b[key]), key
     assert np.all(np.isfinite(a["pil"]))
+
+
+def test_each_scan_is_preprocessed_once_and_only_sources_skip_the_dense_target(snow_pair_pool, net_checkpoint,
+                                                                             tmp_path, monkeypatch):
+    """A scan that is one pair's source and the next pair's target is computed once, whole; only a
+    scan that is no pair's target (the last of a sequence) is computed without its dense target.
+    The scores equal those of a scorer that computes every scan whole."""
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.data.preprocess import ScanCache
+    from activelo_dist.model.scoring import SequenceScorer
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+
+    root, cat = snow_pair_pool
+    batch = {k: np.asarray(v) for k, v in read_catalog(cat).select(["root", "sequence_id"]).to_pydict().items()}
+    kw = {**scorer_kwargs(_cfg(tmp_path), str(net_checkpoint), 0, 0), "cache_root": None, "pairs_per_forward": 4}
+    calls: list[tuple] = []
+    real = ScanCache.compute
+
+    def counting(self, root, sid, frame, dense=True):
+        calls.append((sid, int(frame), dense))
+        return real(self, root, sid, frame, dense)
+
+    monkeypatch.setattr(ScanCache, "compute", counting)
+    out = SequenceScorer(**kw)(batch)
+    scans = [(sid, f) for sid, f, _ in calls]
+    # 10 scans a sequence, 9 pairs; chunks of 4 pairs re-read a scan shared across a chunk boundary
+    assert {sid for sid, _ in scans} == {"copy_clear", "copy_snow"}
+    assert sorted((sid, f) for sid, f, d in calls if not d) == [("copy_clear", 9), ("copy_snow", 9)]
+    assert len(scans) - len(set(scans)) == 2 * 2  # the two chunk boundaries of each sequence only
+    whole = SequenceScorer(**kw)
+    monkeypatch.setattr(ScanCache, "compute", lambda self, root, sid, frame, dense=True: real(self, root, sid, frame))
+    ref = whole(batch)
+    for key in ("srl", "pil", "var_r", "var_t", "n_pairs"):
+        assert np.array_equal(out[key], ref[key]), key

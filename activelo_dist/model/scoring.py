@@ -252,15 +252,17 @@ class PairScorer:
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return self.score_pair_rows(batch)
 
-    def _scan(self, memo: dict, root: str, sid: str, frame: int, tree: bool) -> dict:
-        """A scan of this chunk: as a target (``tree``) with its dense cloud and k-d tree, as a source
-        with its sample only (``ScanCache.get(dense=False)``: no dense normals to compute or store)."""
+    def _scan(self, memo: dict, root: str, sid: str, frame: int, tree: bool, dense: bool = True) -> dict:
+        """A scan of this chunk: as a target (``tree``) with its dense cloud and k-d tree; as a source
+        with its sample only when ``dense`` is false (``ScanCache.get(dense=False)``: no dense normals
+        to compute or store), i.e. when the scan is no pair's target in the batch."""
         from activelo_dist.model.infer import with_tree
 
         key = (root, sid, frame)
         have = memo.get(key)
-        if have is None or (tree and "dense_xyz" not in have and self.cache.params.dense_max_points > 0):
-            scan = self.cache.get(root, sid, frame, dense=tree)
+        need_dense = (tree or dense) and self.cache.params.dense_max_points > 0
+        if have is None or (need_dense and "dense_xyz" not in have):
+            scan = self.cache.get(root, sid, frame, dense=tree or dense)
             if have is not None and "graphs" in have:  # the same sample: its graphs stay
                 scan["graphs"] = have["graphs"]
             elif self.net_params is not None:
@@ -273,17 +275,23 @@ class PairScorer:
         return have
 
     def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair."""
+        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair.
+
+        A scan that is some pair's target in the batch is read whole even where it is a source, so
+        each scan is preprocessed once; one that is only ever a source (the last of a sequence, or
+        every source with ``ais.max_pairs_per_sequence=1``) is read without its dense target."""
         out: dict[str, list] = {}
         n = len(batch["sequence_id"])
         step = max(1, int(self.pairs_per_forward))
+        targets = {(str(r), str(s), int(f)) for r, s, f in zip(batch["root"], batch["sequence_id"], batch["frame_i"], strict=True)}
         for s0 in range(0, n, step):
             scans: dict[tuple, dict] = {}  # this chunk's scans (consecutive pairs share one)
             items = []
             for k in range(s0, min(n, s0 + step)):
                 root, sid = str(batch["root"][k]), str(batch["sequence_id"][k])
                 tgt = self._scan(scans, root, sid, int(batch["frame_i"][k]), tree=True)
-                src = self._scan(scans, root, sid, int(batch["frame_j"][k]), tree=False)
+                j = int(batch["frame_j"][k])
+                src = self._scan(scans, root, sid, j, tree=False, dense=(root, sid, j) in targets)
                 items.append((src, tgt, sid, int(batch["pair_index"][k])))
             for row in score_pairs(self.predictor, items, self.params):
                 for key, v in row.items():

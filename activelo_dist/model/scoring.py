@@ -255,24 +255,19 @@ class PairScorer:
     def _scan(self, memo: dict, root: str, sid: str, frame: int, tree: bool, dense: bool = True) -> dict:
         """A scan of this chunk: as a target (``tree``) with its dense cloud and k-d tree; as a source
         with its sample only when ``dense`` is false (``ScanCache.get(dense=False)``: no dense normals
-        to compute or store), i.e. when the scan is no pair's target in the batch."""
+        to compute or store), which ``score_pair_rows`` asks only for a scan that is no pair's target."""
         from activelo_dist.model.infer import with_tree
 
         key = (root, sid, frame)
-        have = memo.get(key)
-        need_dense = (tree or dense) and self.cache.params.dense_max_points > 0
-        if have is None or (need_dense and "dense_xyz" not in have):
-            scan = self.cache.get(root, sid, frame, dense=tree or dense)
-            if have is not None and "graphs" in have:  # the same sample: its graphs stay
-                scan["graphs"] = have["graphs"]
-            elif self.net_params is not None:
+        if key not in memo:
+            memo[key] = self.cache.get(root, sid, frame, dense=dense)
+            if self.net_params is not None:
                 from activelo_dist.model.net import scan_graphs
 
-                scan = {**scan, "graphs": scan_graphs(scan["xyz"], self.net_params)}
-            memo[key] = have = scan
-        if tree and "tree" not in have:
-            memo[key] = have = with_tree(have)
-        return have
+                memo[key] = {**memo[key], "graphs": scan_graphs(memo[key]["xyz"], self.net_params)}
+        if tree:
+            memo[key] = with_tree(memo[key])
+        return memo[key]
 
     def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair.

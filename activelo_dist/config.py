@@ -206,15 +206,19 @@ class AISConfig(Section):
     h: int = Field(5, ge=1)
     srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
     pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
-    # Divide SRL (m) by its round median before weighting (core/ais.py); PIL too when it is the raw
-    # rad^2 + m^2 variance (pil_normalise: none); the augmentation-relative PIL is unit-free already.
-    normalise: bool = True
+    # Eq. 17 (pipeline/strategies.eq17) adds the two terms' mid-rank percentiles; PIL below this
+    # floor is the net's numerical resolution, tied instead of ordered by float noise.
+    pil_floor: float = Field(1e-3, ge=0)
     # SRL residuals are truncated here (m): a point without counterpart costs this much.
     srl_max_residual_m: float = Field(0.5, gt=0)
     aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 16 (Sigma scale)
     # PIL per pair relative to the augmentations' own variance (so it does not just measure speed;
     # core/ais.normalised_inconsistency), or "none" for Eq. 16's raw variances.
     pil_normalise: Literal["augmentation", "none"] = "augmentation"
+    # The c augmented passes with the net's dense refinement (true) or without it (false: PIL of the
+    # learned pyramid; the refinement converges to one pose under every augmentation, so with it PIL
+    # is below the floor on most sequences; docs/active_loop.md has the measurement).
+    pil_dense: bool = False
     n_augmentations: int = Field(4, ge=2)
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)
@@ -240,6 +244,19 @@ class StrategyConfig(Section):
     max_budget_fraction: float = Field(1.0, gt=0, le=1)
     # Evaluate on the test groups after every k-th round's training (round 0 and the last always).
     eval_every: int = Field(1, ge=1)
+    # Budgets (% of the pool) to evaluate at: the rounds whose selected share is nearest to each
+    # (each must be within h/2 sequences of a round's budget). Empty: eval_every alone.
+    eval_budgets_pct: list[float] = []
+    # The lr drop (train.lr -> train.lr_after) at global epoch epochs_init, i.e. after the initial
+    # training, for every run and the full pool too (false: train.lr_drop_epoch as given).
+    lr_drop_after_init: bool = True
+
+    @model_validator(mode="after")
+    def _full_reaches_lr_drop(self) -> StrategyConfig:
+        if self.lr_drop_after_init and "full" in self.names and self.epochs_full <= self.epochs_init:
+            raise ValueError(f"epochs_full ({self.epochs_full}) must exceed epochs_init ({self.epochs_init}) so "
+                             "the full-pool run reaches the lr drop after the initial epochs")
+        return self
     # Reuse a trained checkpoint when another run already trained the very same selection with
     # the same schedule (activelo/srl/pil share round 0). Costs are still counted per run.
     share_training: bool = True

@@ -1,17 +1,20 @@
-"""Do both terms of Eq. 17 matter? SRL, PIL (raw and normalised) and their combination on a pool.
+"""Do both terms of Eq. 17 act? SRL and PIL, with and without the dense refinement on the augmented passes.
 
-Scores every pool sequence of a catalog with a checkpoint (in this process, ``max-pairs`` pairs
-per sequence, the AIS defaults otherwise), then reports:
+Scores every pool sequence of a catalog with a checkpoint (in this process, ``--max-pairs`` pairs
+per sequence, the AIS settings of ``--config`` otherwise) twice: the c augmented passes with the
+net's dense refinement (``ais.pil_dense: true``) and without it (``false``). The original pass,
+hence SRL and the augmentations, are the same in both. Per variant it reports:
 
-- Spearman correlation of each sequence's raw PIL and normalised PIL with its mean predicted
-  speed (|t| per frame): raw PIL with Σ ∝ the motion grows with speed² whatever the model does;
-- how many of the top-h sequences picked by SRL alone and by PIL alone are also picked by
-  SRL + PIL (Eq. 17 as the loop computes it: SRL over its median + the unit-free PIL), for h = 5
-  and 10, and the same with the raw PIL (both over their medians);
-- the share of sequences whose PIL is below 1e-3 (the net gives the same pose under every
-  augmentation).
+- the share of sequences whose PIL is below the resolution floor (``ais.pil_floor``);
+- Kendall τ(SRL, PIL) (PIL floored) and Spearman of PIL with the model's true translation error
+  on the same pairs (ground truth, read here for the evidence only; AIS never reads it) and with
+  the sequence's snow rate;
+- for h = 5 and 10: |top-h(SRL) ∩ top-h(PIL)|, |top-h(ActiveLO) ∖ top-h(SRL)| and
+  |top-h(ActiveLO) ∖ top-h(PIL)|, with ActiveLO = Eq. 17 as the loop computes it
+  (``pipeline/strategies.eq17``).
 
-    python benchmarks/ais_terms.py --catalog POOL/catalog.parquet --checkpoint models/synthetic-benchmark.pt [--max-pairs 8]
+    python benchmarks/ais_terms.py --catalog POOL/catalog.parquet --checkpoint models/synthetic-benchmark.pt \
+        [--config configs/benchmark.yaml] [--max-pairs 8]
 
 Last line: one JSON object.
 """
@@ -22,6 +25,7 @@ import argparse
 import json
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -29,68 +33,82 @@ import numpy as np
 def spearman(a, b) -> float:
     from scipy.stats import spearmanr
 
-    return float(spearmanr(a, b).statistic)
-
-
-def top(scores: np.ndarray, h: int) -> set[int]:
-    return set(np.argsort(-scores, kind="stable")[:h].tolist())
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    return float(spearmanr(a[ok], b[ok]).statistic)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--catalog", required=True)
     ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--config", default="", help="YAML whose ais section is used (default: the defaults)")
     ap.add_argument("--max-pairs", type=int, default=8)
     ap.add_argument("--cache", default="", help="preprocessed-scan cache root (default: a temporary folder)")
     args = ap.parse_args()
 
     from activelo_dist.config import load_config
-    from activelo_dist.core.ais import sequence_score
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.model.infer import load_checkpoint
+    from activelo_dist.model.oracle import ground_truth_pairs, pair_errors
     from activelo_dist.model.scoring import PairScorer, expand_pairs, reduce_pairs
+    from activelo_dist.pipeline.strategies import eq17, top_h
 
-    cfg = load_config([])
+    cfg = load_config([args.config] if args.config else [])
+    ais = cfg.ais
     _, meta = load_checkpoint(args.checkpoint)
     cache = args.cache or tempfile.mkdtemp(prefix="activelo-ais-terms-")
-    base = {"aug_scale": cfg.ais.aug_scale, "n_augmentations": cfg.ais.n_augmentations,
-            "srl_max_residual_m": cfg.ais.srl_max_residual_m}
-    scorer = PairScorer(args.checkpoint, cache, meta["preprocess"], {**base, "pil_normalise": "augmentation"})
+    base = {"aug_scale": ais.aug_scale, "n_augmentations": ais.n_augmentations,
+            "srl_max_residual_m": ais.srl_max_residual_m, "pil_normalise": ais.pil_normalise}
+    scorers = {v: PairScorer(args.checkpoint, cache, meta["preprocess"], {**base, "pil_dense": v == "dense"},
+                             pairs_per_forward=ais.batch_size) for v in ("dense", "no_dense")}
     table = read_catalog(args.catalog)
-    rows = [r for r in table.select(["sequence_id", "root", "split"]).to_pylist() if r["split"] == "pool"]
+    rows = [r for r in table.select(["sequence_id", "root", "split", "snow_rate"]).to_pylist() if r["split"] == "pool"]
     if not rows:
         sys.exit(f"{args.catalog}: no pool sequences")
-    ids, srl, pil_n, pil_raw, speed = [], [], [], [], []
+    ids, snow, err = [], [], []
+    srl: dict[str, list] = {v: [] for v in scorers}
+    pil: dict[str, list] = {v: [] for v in scorers}
+    wall = dict.fromkeys(scorers, 0.0)
     for k, r in enumerate(rows):
-        pairs = expand_pairs(r["root"], r["sequence_id"], 1, args.max_pairs)
+        pairs = expand_pairs(r["root"], r["sequence_id"], ais.pair_stride, args.max_pairs)
         batch = {key: np.asarray([p[key] for p in pairs]) for key in pairs[0]}
-        out = scorer.score_pair_rows(batch)
-        red = reduce_pairs(out, r["sequence_id"])
-        # the raw PIL of Eq. 16 from the same predictions: var_r + var_t
-        raw = float(np.mean(np.asarray(out["var_r"]) + np.asarray(out["var_t"])))
+        for v, sc in scorers.items():
+            t0 = time.perf_counter()
+            red = reduce_pairs(sc.score_pair_rows(batch), r["sequence_id"])
+            wall[v] += time.perf_counter() - t0
+            srl[v].append(red["srl"])
+            pil[v].append(red["pil"])
+        T_pred = scorers["dense"].predict_pair_rows(batch)
+        t_err, _ = pair_errors(T_pred, ground_truth_pairs(r["root"], r["sequence_id"], batch["frame_i"], batch["frame_j"]))
         ids.append(r["sequence_id"])
-        srl.append(red["srl"])
-        pil_n.append(red["pil"])
-        pil_raw.append(raw)
-        speed.append(float(np.mean(out["pred_t_m"])))
-        print(f"[{k + 1}/{len(rows)}] {r['sequence_id']}: SRL {red['srl']:.4f} m, PIL {red['pil']:.3f} "
-              f"(raw {raw:.2e}), |t| {speed[-1]:.2f} m/frame", file=sys.stderr)
-    srl, pil_n, pil_raw, speed = map(np.asarray, (srl, pil_n, pil_raw, speed))
-    comb = sequence_score(srl, pil_n, cfg.ais.srl_weight, cfg.ais.pil_weight, True, False)  # as the loop scores
-    comb_raw = sequence_score(srl, pil_raw, cfg.ais.srl_weight, cfg.ais.pil_weight, True)
-    res = {"sequences": len(ids), "pairs_per_sequence": args.max_pairs,
-           "spearman_raw_pil_vs_speed": spearman(pil_raw, speed),
-           "spearman_norm_pil_vs_speed": spearman(pil_n, speed),
-           "spearman_srl_vs_speed": spearman(srl, speed),
-           "spearman_srl_vs_norm_pil": spearman(srl, pil_n)}
-    for h in (5, 10):
-        c = top(comb, h)
-        res[f"top{h}_srl_in_combined"] = len(top(srl, h) & c)
-        res[f"top{h}_pil_in_combined"] = len(top(pil_n, h) & c)
-        res[f"top{h}_srl_in_combined_with_raw_pil"] = len(top(srl, h) & top(comb_raw, h))
-        res[f"top{h}_raw_pil_in_combined_with_raw_pil"] = len(top(pil_raw, h) & top(comb_raw, h))
-    res["share_pil_below_1e-3"] = float(np.mean(pil_n < 1e-3))
-    res["top5_combined"] = [ids[i] for i in sorted(top(comb, 5))]
+        snow.append(float(r["snow_rate"] or 0.0))
+        err.append(float(np.mean(t_err)))
+        print(f"[{k + 1}/{len(rows)}] {r['sequence_id']}: SRL {srl['dense'][-1]:.4f} m, PIL dense "
+              f"{pil['dense'][-1]:.2e} / no dense {pil['no_dense'][-1]:.2e}, true t err {err[-1]:.3f} m",
+              file=sys.stderr)
+    from scipy.stats import kendalltau
+
+    res: dict = {"sequences": len(ids), "pairs_per_sequence": args.max_pairs, "n_augmentations": ais.n_augmentations,
+                 "pil_floor": ais.pil_floor, "checkpoint": args.checkpoint,
+                 "spearman_srl_vs_true_t_err": spearman(srl["dense"], err)}
+    for v in scorers:
+        s, p = np.asarray(srl[v]), np.asarray(pil[v])
+        pf = np.maximum(p, ais.pil_floor)
+        out = {"share_pil_below_floor": float(np.mean(p < ais.pil_floor)),
+               "pil_median": float(np.median(p)), "pil_p90": float(np.quantile(p, 0.9)),
+               "kendall_tau_srl_pil": float(kendalltau(s, pf).statistic),
+               "spearman_pil_vs_true_t_err": spearman(pf, err), "spearman_pil_vs_snow_rate": spearman(pf, snow),
+               "scoring_wall_s": wall[v]}
+        comb = eq17(s, p, ais.srl_weight, ais.pil_weight, ais.pil_floor)
+        s_rank, p_rank = eq17(s, p, 1, 0, ais.pil_floor), eq17(s, p, 0, 1, ais.pil_floor)
+        for h in (5, 10):
+            a, ts, tp = top_h(ids, comb, h), top_h(ids, s_rank, h), top_h(ids, p_rank, h)
+            out[f"top{h}_srl_and_pil"] = len(ts & tp)
+            out[f"top{h}_activelo_not_in_srl"] = len(a - ts)
+            out[f"top{h}_activelo_not_in_pil"] = len(a - tp)
+        out["top5_activelo"] = sorted(top_h(ids, comb, 5))
+        res[v] = out
     print(json.dumps(res))
 
 

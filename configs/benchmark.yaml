@@ -1,19 +1,21 @@
-# The paper's protocol on the `benchmark` synthetic pool, every strategy over 3 seeds, the four
-# classical baselines, in one `activelo run --config configs/benchmark.yaml` (docs/results.md).
-# Pool: 69 sequences (11 clear replays of KITTI 00-10 + 58 snowy); test: 19 sequences drawn from
-# the pool's world (dynamic 2, snowy_1 light 9, snowy_2 heavy 8; docs/synth.md).
-# Budgets: 6 initial sequences (ITSS; random draws its own), +10 per round for 3 rounds:
-# 6 / 16 / 26 / 36 sequences = 9 / 23 / 38 / 52 % of the pool, evaluated at 9 and 52 %.
-# Schedule: 10 epochs first, +5 per round (25 global epochs at 52 %), the full pool 15 epochs
-# (3105 pair-steps, more than any 52 % run's ~1300); lr 1e-3 -> 1e-4 after global epoch 15.
-# Sized for one 2-CPU machine, the whole run in <= 120 min (docs/results.md has the measured
-# wall time and where it goes): 512 points per scan, the default 2-level net with its dense
-# refinement (~18 training pairs/s on one core), 3 frame pairs per pool sequence for training
-# and for scoring (evenly spread over each 35-pair sequence), 3 AIS augmentations, 2 scoring
-# actors; evaluation uses every pair of the 19 test sequences (2090 pairs). Fewer rounds of
-# more sequences (h = 10, not 5) halve the fixed per-round costs (Ray Train start ~20 s,
-# scoring job start) at the same budgets; evaluating at 2 of the 4 budgets halves the
-# evaluation time. activelo/srl/pil share their round-0 model, evaluation and scores per seed.
+# The paper's protocol on the `benchmark` synthetic pool, in one `activelo run --config configs/benchmark.yaml`
+# (docs/results.md; the deviations from the paper are in docs/active_loop.md "Protocol").
+# Pool: 69 sequences (11 clear replays of KITTI 00-10 + 58 snowy); test split: docs/synth.md.
+# Protocol (paper Section IV): 6 initial sequences by ITSS from itss.domain (general), +5 per round
+# for 6 rounds: 6 / 11 / 16 / 21 / 26 / 31 / 36 sequences; evaluated at the paper's budgets
+# 9 / 23 / 38 / 52 % (rounds 0 / 2 / 4 / 6: 8.7 / 23.2 / 37.7 / 52.2 %). `random` adds random
+# sequences to the same ITSS set (seeded); `random_init` is the ITSS ablation (Table II): its 6
+# sequences drawn at random from itss.domain, trained and evaluated at 9 % only. srl and pil are
+# Eq. 17 with weights (1, 0) and (0, 1) (the AIS ablation, Table III, at 23/38/52 %; their 9 %
+# row is activelo's round-0 model, shared by construction). `oracle` (true pose error; a control,
+# not a method) is left out here: add it to strategy.names for the positive-control run.
+# Schedule: 10 epochs first, +5 per round; lr 1e-3 -> 1e-4 after the initial epochs (global epoch
+# 10, strategy.lr_drop_after_init), which the full pool's 15 epochs reach.
+# Sized for one 2-CPU machine: 512 points per scan, the default 2-level net with its dense
+# refinement, 3 frame pairs per pool sequence for training and for scoring, 3 AIS augmentations
+# (their passes without the dense refinement: ais.pil_dense, docs/active_loop.md), 2 scoring
+# actors. Doubling the rounds (h = 5, not 10) adds 3 Ray Train starts and 3 scoring jobs per run;
+# evaluating 4 budgets, not 2, doubles the evaluation time of each run.
 storage:
   root: runs/benchmark
 data:
@@ -25,18 +27,20 @@ train:
 itss:
   u: 6
 ais:
-  h: 10
+  h: 5
   n_augmentations: 3
   max_pairs_per_sequence: 3
   num_actors: 2
+  pil_dense: false
 strategy:
-  names: [activelo, srl, pil, random, full]
+  names: [activelo, srl, pil, random, random_init, full]
   seeds: [0, 1, 2]
-  rounds: 3            # 6 + 3 x 10 = 36 sequences = 52 % of 69
-  eval_every: 3        # rounds 0 and 3 = 9 and 52 %
+  rounds: 6            # 6 + 6 x 5 = 36 sequences = 52 % of 69
+  eval_budgets_pct: [9, 23, 38, 52]
   epochs_init: 10
   epochs_round: 5
   epochs_full: 15
+  lr_drop_after_init: true
 evaluation:
   baselines: [icp-po2po, icp-po2pl, kiss-icp, vgicp]
 tracking:

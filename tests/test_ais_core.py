@@ -14,7 +14,6 @@ from activelo_dist.core.ais import (
     rotation_variance,
     sample_augmentations,
     scene_reconstruction,
-    sequence_score,
     translation_variance,
     unaugment,
 )
@@ -86,32 +85,8 @@ def test_scene_reconstruction_is_mean_absolute():
     assert scene_reconstruction(np.array([0.1, -3.0, 0.2]), max_residual=0.5) == pytest.approx(0.8 / 3)
 
 
-def test_sequence_score_weights_and_normalisation():
-    srl = np.array([1.0, 2.0, 3.0])
-    pil = np.array([100.0, 100.0, 400.0])
-    raw = sequence_score(srl, pil, 1.0, 0.0, normalise=False)
-    assert np.allclose(raw, srl)
-    s = sequence_score(srl, pil, 1.0, 1.0, normalise=True)
-    assert np.allclose(s, srl / 2 + pil / 100)
-    assert np.argmax(s) == 2
-
-
 def test_paper_cost_formulas():
     # paper: 69 sequences, 6 initial, +5 per round, 7 iterations
     assert cost_full(69) == 3450
     assert cost_train(6, 5, 7) == 6 * 15 + sum((6 + 5 * i) * 5 for i in range(1, 9))
     assert cost_remain(69, 6, 5, 7) == 63 + sum(63 - 5 * i for i in range(1, 8))
-
-
-def test_unit_free_pil_is_not_divided_by_a_near_zero_median():
-    """A net that converges to the same pose under every augmentation has PIL ~1e-10 on most
-    sequences; divided by that median, one inconsistent sequence would be 1e10 and SRL would not
-    count. Left as it is (normalise_pil=False), SRL orders the consistent ones."""
-    from activelo_dist.core.ais import sequence_score
-
-    srl = np.array([0.04, 0.09, 0.05, 0.06])
-    pil = np.array([1e-10, 2e-10, 3e-10, 0.5])
-    swamped = sequence_score(srl, pil, 1.0, 1.0, normalise=True)
-    assert swamped[3] > 1e8 * swamped[1]
-    s = sequence_score(srl, pil, 1.0, 1.0, normalise=True, normalise_pil=False)
-    assert list(np.argsort(-s)) == [1, 3, 2, 0]

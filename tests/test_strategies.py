@@ -28,10 +28,11 @@ def test_exact_rankings(name, expected):
     assert s.select(IDS, SCORES, 2, np.random.default_rng(0)) == expected[:2]
 
 
-def test_activelo_combines_normalised_terms():
-    s = get_strategy("activelo", AISConfig(srl_weight=1.0, pil_weight=1.0, normalise=True))
-    # medians: srl 0.25 (finite values), pil 2.0 -> a: 0.4+2=2.4, b: 1.2+.5=1.7, c: .8+1=1.8, e: 1.7, d: NaN
-    assert s.rank(IDS, SCORES, np.random.default_rng(0)) == ["a", "c", "b", "e", "d"]
+def test_activelo_adds_midrank_percentiles():
+    s = get_strategy("activelo", AISConfig(srl_weight=1.0, pil_weight=1.0, pil_floor=0.0))
+    # finite srl a .1, c .2, b=e .3 -> pct a .125 c .375 b=e .75; pil b=e 1, c 2, d 3, a 4 -> b=e .2 c .5 d .7 a .9
+    # a: 1.025, b: .95, c: .875, e: .95, d: NaN
+    assert s.rank(IDS, SCORES, np.random.default_rng(0)) == ["a", "b", "e", "c", "d"]
     only_srl = get_strategy("activelo", AISConfig(srl_weight=1.0, pil_weight=0.0))
     assert only_srl.rank(IDS, SCORES, None)[:2] == ["b", "e"]
 
@@ -43,7 +44,9 @@ def test_random_is_seeded_and_ignores_scores():
     c = [s.rank(IDS, SCORES, np.random.default_rng(k)) for k in range(20)]
     assert a == b and sorted(a) == sorted(IDS)
     assert len({tuple(x) for x in c}) > 5
-    assert not s.needs_scores and not s.init_from_itss
+    assert not s.needs_scores and s.init_from_itss  # random adds to the ITSS initial set (the paper)
+    ri = get_strategy("random_init")
+    assert not ri.needs_scores and not ri.init_from_itss and ri.init_only
 
 
 def test_full_selects_all_without_scoring():
@@ -52,28 +55,33 @@ def test_full_selects_all_without_scoring():
 
 
 def test_registry_rejects_unknown():
-    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "full"}
+    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full", "oracle"}
+    # the oracle is the only strategy that reads ground truth, and it is marked as a control
+    assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == {"oracle"}
+    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == {"oracle"}
+    from activelo_dist.config import StrategyConfig
+
+    assert "oracle" not in StrategyConfig().names
     with pytest.raises(ConfigError, match=r"unknown strategy 'greedy'.*activelo"):
         get_strategy("greedy")
 
 
-def test_activelo_is_the_combination_of_srl_and_pil_and_matches_eq17():
-    from activelo_dist.core.ais import sequence_score
-    from activelo_dist.pipeline.strategies import ActiveLO, Combine, PILOnly, SRLOnly
+def test_srl_and_pil_are_eq17_weights_and_match_their_columns():
+    from activelo_dist.pipeline.strategies import ActiveLO, PILOnly, SRLOnly, eq17
 
     rng = np.random.default_rng(5)
-    table = {"sequence_id": np.array([f"s{i}" for i in range(50)], dtype=object),
+    ids = [f"s{i}" for i in range(50)]
+    table = {"sequence_id": np.array(ids, dtype=object),
              "srl": rng.gamma(2.0, 0.1, 50), "pil": rng.gamma(0.5, 1.0, 50)}
     table["srl"][3] = np.nan
-    for normalise, normalise_pil in ((True, None), (True, False), (False, None)):
-        a = ActiveLO(0.7, 1.3, normalise, normalise_pil)
-        assert [type(p) for p in a.parts] == [SRLOnly, PILOnly]
-        want = sequence_score(table["srl"], table["pil"], 0.7, 1.3, normalise, normalise_pil)
-        np.testing.assert_allclose(a.compute_score(table, None), want, equal_nan=True)
-    # any strategies combine; scoring needs follow the parts
-    c = Combine([SRLOnly(), get_strategy("random")], [1.0, 0.0])
-    assert c.needs_scores
-    assert c.select(list(table["sequence_id"]), table, 3, np.random.default_rng(0)) == \
-        SRLOnly().select(list(table["sequence_id"]), table, 3, None)
-    with pytest.raises(ValueError, match="one weight"):
-        Combine([SRLOnly()], [1.0, 2.0])
+    a = ActiveLO(0.7, 1.3, 1e-3)
+    np.testing.assert_allclose(a.compute_score(table, None), eq17(table["srl"], table["pil"], 0.7, 1.3, 1e-3),
+                               equal_nan=True)
+    assert isinstance(SRLOnly(), ActiveLO) and (SRLOnly().srl_weight, SRLOnly().pil_weight) == (1.0, 0.0)
+    assert (PILOnly().srl_weight, PILOnly().pil_weight) == (0.0, 1.0)
+    # (1, 0) orders exactly as the raw SRL column, (0, 1) as PIL (all above the floor here)
+    by_col = sorted((i for i in ids if i != "s3"), key=lambda i: -table["srl"][ids.index(i)]) + ["s3"]
+    assert SRLOnly().rank(ids, table, None) == by_col
+    assert PILOnly(0.0).rank(ids, table, None) == sorted(ids, key=lambda i: -table["pil"][ids.index(i)])
+    with pytest.raises(ConfigError):
+        ActiveLO(0.0, 0.0)

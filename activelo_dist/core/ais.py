@@ -20,9 +20,8 @@ Choices the paper leaves open, made explicit here:
   gets a perturbation the model must be consistent under.
 * **Rotation variance (Eq. 15).** Mean rotation from the arithmetic mean of Euler angles, as in
   the paper, then the squared geodesic angle (radians²) to it.
-* **Per-sequence score (Eq. 17).** ``L = (1/n)(α Σ SRL + β Σ PIL)``. SRL is in metres and PIL in
-  rad² + m², so with ``normalise=True`` (default) each term is first divided by its median over
-  the sequences scored in the round; α, β then weigh comparable, unit-free quantities.
+* **Per-sequence score (Eq. 17)** lives in ``pipeline/strategies.eq17`` (one implementation for
+  selection and the scores table): each term's mid-rank percentile, weighted by α, β.
 """
 
 from __future__ import annotations
@@ -119,47 +118,6 @@ def scene_reconstruction(abs_residuals: np.ndarray, max_residual: float = np.inf
     r = np.asarray(abs_residuals, dtype=np.float64)
     r = r[np.isfinite(r)]
     return float(np.mean(np.minimum(np.abs(r), max_residual))) if len(r) else float("nan")
-
-
-def sequence_score(
-    srl_mean: np.ndarray,
-    pil_mean: np.ndarray,
-    srl_weight: float,
-    pil_weight: float,
-    normalise: bool = True,
-    normalise_pil: bool | None = None,
-) -> np.ndarray:
-    """Eq. 17 per sequence from per-sequence pair means: ``α·mean(SRL) + β·mean(PIL)``.
-
-    (``(1/n)(α Σ SRL + β Σ PIL)`` equals the weighted sum of the two pair means.) With
-    ``normalise`` each term is divided by its median over the sequences given (see module doc);
-    ``normalise_pil=False`` leaves PIL as it is (already unit-free when it is the augmentation-
-    relative ``normalised_inconsistency``: a net that converges to the same pose under every
-    augmentation has PIL ~1e-10 on most sequences, and a median that small would let the few
-    inconsistent sequences swamp SRL entirely).
-    Non-finite inputs give a NaN score (ranked last by the strategies).
-    """
-    srl = np.asarray(srl_mean, dtype=np.float64)
-    pil = np.asarray(pil_mean, dtype=np.float64)
-    if normalise_pil is None:
-        normalise_pil = normalise
-    if normalise:
-        srl = median_normalise(srl)
-    if normalise_pil:
-        pil = median_normalise(pil)
-    return srl_weight * srl + pil_weight * pil
-
-
-def median_normalise(x: np.ndarray) -> np.ndarray:
-    """``x`` divided by the median of its finite values (1 where that median is not positive)."""
-    x = np.asarray(x, dtype=np.float64)
-    return x / _positive_median(x) if len(x) else x
-
-
-def _positive_median(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    m = float(np.median(x)) if len(x) else 1.0
-    return m if m > 0 else 1.0
 
 
 # ---- the paper's cost formulas (Section "Model Training Efficiency") -------------------------------

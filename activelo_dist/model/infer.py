@@ -135,6 +135,7 @@ def predict_pairs(
     src_planarity: np.ndarray | None = None,
     src_graphs: dict | None = None,
     tgt_graphs: dict | None = None,
+    dense_iterations: int | None = None,
 ) -> np.ndarray:
     """``T_tgt_src [B, 4, 4] float64`` for ``src_batch, tgt_batch [B, N, 3]`` (normals optional: PCA inside).
 
@@ -142,7 +143,8 @@ def predict_pairs(
     k-d ``tree``, ``dense_planarity``) to refine against; ``T_init [B, 4, 4]``: starting poses (default
     identity); ``src_planarity [B, N]``: the source points' planarity from preprocessing;
     ``src_graphs``/``tgt_graphs``: the clouds' pyramid graphs (``net.scan_graphs`` stacked by
-    ``net.stack_graphs``), computed by the net when absent.
+    ``net.stack_graphs``), computed by the net when absent; ``dense_iterations``: at most this many
+    dense refinement iterations (None: the net's own count).
     """
     dev = _device(model)
 
@@ -157,7 +159,7 @@ def predict_pairs(
                 tgt_dense_xyz=dense.get("tgt_dense_xyz"), tgt_dense_normals=dense.get("tgt_dense_normals"),
                 tgt_trees=dense.get("tgt_trees"), T_init=T0, src_planarity=t(src_planarity),
                 tgt_dense_planarity=dense.get("tgt_dense_planarity"), src_graphs=src_graphs, tgt_graphs=tgt_graphs,
-                prune_far=True)  # the pose only is kept: the same T, fewer search steps
+                prune_far=True, dense_iterations=dense_iterations)  # the pose only is kept: the same T, fewer search steps
     model.train(was_training)
     return out["T"].double().cpu().numpy()
 

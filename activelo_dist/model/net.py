@@ -486,6 +486,7 @@ class OdometryNet(nn.Module):
         src_planarity: torch.Tensor | None = None,
         tgt_dense_planarity: torch.Tensor | None = None,
         prune_far: bool = False,
+        dense_iterations: int | None = None,
     ) -> dict:
         """``src`` = later frame j, ``tgt`` = earlier frame i (``[B, N, 3]`` or ``[N, 3]``).
 
@@ -561,6 +562,8 @@ class OdometryNet(nn.Module):
         if tgt_trees is None and dev.type == "cpu":
             tgt_trees = build_trees(tgt_dense_xyz)
         K = p.dense_iterations if self.dense is not None else 0
+        if dense_iterations is not None:  # a caller's cap (AIS: PIL of the learned stages alone)
+            K = min(K, max(int(dense_iterations), 0))
         p_fine, n_fine, f_fine = ps[-1], ns[-1], fs[-1]
         ones = torch.ones(B, p_fine.shape[1], dtype=p_fine.dtype, device=dev)
         plan_src = ones if src_planarity is None else src_planarity.float()[:, i_s[-1]]

@@ -43,6 +43,9 @@ class ScoreParams:
     # "augmentation": each variance divided by the variance the augmentations themselves have
     # (core/ais.normalised_inconsistency), so PIL does not grow with speed; "none": Eq. 16 as is.
     pil_normalise: str = "augmentation"
+    # The augmented passes with the net's dense refinement (True) or without it (False: PIL then
+    # measures the learned pyramid, not the basin of the ICP-like refinement; docs/active_loop.md).
+    pil_dense: bool = True
 
 
 def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray,
@@ -81,6 +84,43 @@ def _uniform(items: list[tuple[dict, dict, str, int]]) -> bool:
     return all((np.shape(s["xyz"]), np.shape(t["xyz"]), "dense_xyz" in t, "planarity" in s) == shape for s, t, _, _ in items)
 
 
+def _batch_inputs(items: list[tuple[dict, dict, str, int]]):
+    """Stacked clouds of uniform pairs and ``kw(reps)``: the keyword inputs for every pair repeated
+    ``reps`` times (pair-major)."""
+    srcs, tgts = [it[0] for it in items], [it[1] for it in items]
+    src_xyz = np.stack([np.asarray(s["xyz"], np.float64) for s in srcs])  # [G, N, 3]
+    src_n = np.stack([np.asarray(s["normals"], np.float64) for s in srcs])
+    tgt_xyz = np.stack([np.asarray(t["xyz"], np.float64) for t in tgts])
+    tgt_n = np.stack([np.asarray(t["normals"], np.float64) for t in tgts])
+    dense = "dense_xyz" in tgts[0]
+    planarity = np.stack([np.asarray(s["planarity"]) for s in srcs]) if "planarity" in srcs[0] else None
+    graphs = all("graphs" in x for x in srcs + tgts)
+
+    def kw(reps: int) -> dict:
+        out: dict[str, object] = {"tgt_dense": [t for t in tgts for _ in range(reps)]} if dense else {}
+        if planarity is not None:  # invariant to the rigid augmentations
+            out["src_planarity"] = np.repeat(planarity, reps, 0)
+        if graphs:  # so are the kNN graphs (a rigid motion keeps every distance): the scan's own
+            from activelo_dist.model.net import stack_graphs
+
+            out["src_graphs"] = stack_graphs([x["graphs"] for x in srcs], reps)
+            out["tgt_graphs"] = stack_graphs([x["graphs"] for x in tgts], reps)
+        return out
+
+    return src_xyz, src_n, tgt_xyz, tgt_n, kw
+
+
+def predict_items(predictor: Predictor, items: list[tuple[dict, dict, str, int]]) -> np.ndarray:
+    """The model's pose ``T_i_j [G, 4, 4]`` of each pair ``(src, tgt, sequence_id, pair_index)``
+    (the original pass of ``score_pairs``, without augmentations)."""
+    if not items:
+        return np.zeros((0, 4, 4))
+    if len(items) > 1 and not _uniform(items):
+        return np.concatenate([predict_items(predictor, [it]) for it in items])
+    src_xyz, src_n, tgt_xyz, tgt_n, kw = _batch_inputs(items)
+    return np.asarray(predictor(src_xyz, tgt_xyz, src_n, tgt_n, **kw(1)), np.float64).reshape(len(items), 4, 4)
+
+
 def score_pairs(
     predictor: Predictor,
     items: list[tuple[dict, dict, str, int]],
@@ -98,27 +138,8 @@ def score_pairs(
     if len(items) > 1 and not _uniform(items):
         return [row for it in items for row in score_pairs(predictor, [it], params)]
     G = len(items)
-    srcs, tgts = [it[0] for it in items], [it[1] for it in items]
-    src_xyz = np.stack([np.asarray(s["xyz"], np.float64) for s in srcs])  # [G, N, 3]
-    src_n = np.stack([np.asarray(s["normals"], np.float64) for s in srcs])
-    tgt_xyz = np.stack([np.asarray(t["xyz"], np.float64) for t in tgts])
-    tgt_n = np.stack([np.asarray(t["normals"], np.float64) for t in tgts])
-    dense = "dense_xyz" in tgts[0]
-    planarity = np.stack([np.asarray(s["planarity"]) for s in srcs]) if "planarity" in srcs[0] else None
-
-    graphs = all("graphs" in x for x in srcs + tgts)
-
-    def kw(reps: int) -> dict:
-        """Keyword inputs for the batch of every pair repeated ``reps`` times (pair-major)."""
-        out: dict[str, object] = {"tgt_dense": [t for t in tgts for _ in range(reps)]} if dense else {}
-        if planarity is not None:  # invariant to the rigid augmentations
-            out["src_planarity"] = np.repeat(planarity, reps, 0)
-        if graphs:  # so are the kNN graphs (a rigid motion keeps every distance): the scan's own
-            from activelo_dist.model.net import stack_graphs
-
-            out["src_graphs"] = stack_graphs([x["graphs"] for x in srcs], reps)
-            out["tgt_graphs"] = stack_graphs([x["graphs"] for x in tgts], reps)
-        return out
+    src_xyz, src_n, tgt_xyz, tgt_n, kw = _batch_inputs(items)
+    dense = "dense_xyz" in items[0][1]
 
     # 1. prediction on the original pairs; Σ for the augmentations comes from it (never from GT).
     T_pred = predictor(src_xyz, tgt_xyz, src_n, tgt_n, **kw(1))  # [G, 4, 4]
@@ -132,7 +153,8 @@ def score_pairs(
     # per pair (the same arithmetic whatever G is)
     src_aug = np.concatenate([np.einsum("kij,nj->kni", R_aug[g], src_xyz[g]) + T_aug[g, :, None, :3, 3] for g in range(G)])
     src_n_aug = np.concatenate([np.einsum("kij,nj->kni", R_aug[g], src_n[g]) for g in range(G)])
-    pred_aug = predictor(src_aug, np.repeat(tgt_xyz, c, 0), src_n_aug, np.repeat(tgt_n, c, 0), **kw(c))
+    aug_kw = kw(c) if params.pil_dense else {**kw(c), "dense_iterations": 0}
+    pred_aug = predictor(src_aug, np.repeat(tgt_xyz, c, 0), src_n_aug, np.repeat(tgt_n, c, 0), **aug_kw)
     pred_aug = np.asarray(pred_aug).reshape(G, c, 4, 4)
     rows = []
     for g, (_, tgt, sequence_id, pair_index) in enumerate(items):
@@ -163,8 +185,10 @@ def model_predictor(model, device: str = "cpu") -> Predictor:
     """Wrap the odometry net as a numpy predictor."""
     from activelo_dist.model.infer import predict_pairs
 
-    def predict(src, tgt, src_n, tgt_n, tgt_dense=None, src_planarity=None, src_graphs=None, tgt_graphs=None):
-        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense, None, src_planarity, src_graphs, tgt_graphs)
+    def predict(src, tgt, src_n, tgt_n, tgt_dense=None, src_planarity=None, src_graphs=None, tgt_graphs=None,
+                dense_iterations=None):
+        return predict_pairs(model, src, tgt, src_n, tgt_n, tgt_dense, None, src_planarity, src_graphs, tgt_graphs,
+                             dense_iterations)
 
     return predict
 
@@ -269,13 +293,8 @@ class PairScorer:
             memo[key] = with_tree(memo[key])
         return memo[key]
 
-    def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair.
-
-        A scan that is some pair's target in the batch is read whole even where it is a source, so
-        each scan is preprocessed once; one that is only ever a source (the last of a sequence, or
-        every source with ``ais.max_pairs_per_sequence=1``) is read without its dense target."""
-        out: dict[str, list] = {}
+    def _chunks(self, batch: dict[str, np.ndarray]):
+        """The batch's pairs as ``items`` for ``score_pairs``, ``pairs_per_forward`` at a time."""
         n = len(batch["sequence_id"])
         step = max(1, int(self.pairs_per_forward))
         targets = {(str(r), str(s), int(f)) for r, s, f in zip(batch["root"], batch["sequence_id"], batch["frame_i"], strict=True)}
@@ -288,6 +307,21 @@ class PairScorer:
                 j = int(batch["frame_j"][k])
                 src = self._scan(scans, root, sid, j, tree=False, dense=(root, sid, j) in targets)
                 items.append((src, tgt, sid, int(batch["pair_index"][k])))
+            yield items
+
+    def predict_pair_rows(self, batch: dict[str, np.ndarray]) -> np.ndarray:
+        """Pair rows -> the model's pose ``T_i_j [n, 4, 4]`` of each (no augmentations)."""
+        out = [predict_items(self.predictor, items) for items in self._chunks(batch)]
+        return np.concatenate(out) if out else np.zeros((0, 4, 4))
+
+    def score_pair_rows(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Pair rows (root, sequence_id, frame_i, frame_j, pair_index) -> one score row per pair.
+
+        A scan that is some pair's target in the batch is read whole even where it is a source, so
+        each scan is preprocessed once; one that is only ever a source (the last of a sequence, or
+        every source with ``ais.max_pairs_per_sequence=1``) is read without its dense target."""
+        out: dict[str, list] = {}
+        for items in self._chunks(batch):
             for row in score_pairs(self.predictor, items, self.params):
                 for key, v in row.items():
                     out.setdefault(key, []).append(v)

@@ -33,6 +33,7 @@ from activelo_dist.config import Config, config_to_dict, write_config
 from activelo_dist.core.ais import cost_full, cost_remain, cost_train
 from activelo_dist.data.catalog import Catalog, read_catalog
 from activelo_dist.errors import ConfigError, StorageError
+from activelo_dist.pipeline import protocol
 from activelo_dist.pipeline.progress import PROGRESS_FILE, ProgressWriter
 from activelo_dist.pipeline.strategies import get_strategy
 
@@ -155,7 +156,9 @@ class ActiveLoop:
         if self.state.strategy != strategy or self.state.seed != self.seed:
             raise ConfigError(f"{self.state_path}: belongs to {self.state.strategy}/seed {self.state.seed}")
         # the run's seed moves the training order and augmentations (seed 0 = train.seed itself)
-        self.train_cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": cfg.train.seed + self.seed})})
+        # and the lr drop sits where the protocol puts it (protocol.lr_drop_epoch: after the initial epochs)
+        self.train_cfg = cfg.model_copy(update={"train": cfg.train.model_copy(
+            update={"seed": cfg.train.seed + self.seed, "lr_drop_epoch": protocol.lr_drop_epoch(cfg)})})
 
     # -- helpers -------------------------------------------------------------------------------
     def _save(self) -> None:
@@ -175,12 +178,16 @@ class ActiveLoop:
 
     @property
     def n_rounds(self) -> int:
-        return 0 if self.strategy.selects_all else self.cfg.strategy.rounds
+        return 0 if (self.strategy.selects_all or self.strategy.init_only) else self.cfg.strategy.rounds
+
+    def eval_rounds(self) -> set[int]:
+        """The rounds evaluated: every configured budget's, round 0 and the last (protocol.eval_rounds)."""
+        return protocol.eval_rounds(self.cfg, self.n_pool, self.n_rounds)
 
     def planned_steps(self) -> int:
         """Steps of a full run (init, train/eval per round, score/select between rounds), for the ETA."""
         n = self.n_rounds
-        evals = len({r for r in range(n + 1) if r % self.cfg.strategy.eval_every == 0} | {n}) if self.has_test else 0
+        evals = len(self.eval_rounds()) if self.has_test else 0
         between = n * (2 if self.strategy.needs_scores else 1)
         return 1 + (n + 1) + evals + between
 
@@ -217,10 +224,10 @@ class ActiveLoop:
         if self.strategy.selects_all:
             chosen, reason = self.pool_ids.to_pylist(), "full pool"
             scores: list[float | None] = [None] * len(chosen)
-        elif not self.strategy.init_from_itss:
-            rng = self._rng("init", 0)
-            idx = rng.choice(self.n_pool, size=min(cfg.itss.u, self.n_pool), replace=False)
-            chosen, reason = self.pool_ids.take(pa.array(np.sort(idx))).to_pylist(), "random init"
+        elif not self.strategy.init_from_itss:  # seeded, from itss.domain only (the paper's 9 % set)
+            chosen = protocol.draw_from_domain(Catalog.read(self.catalog_path), cfg.itss.domain, cfg.itss.u,
+                                               self._rng("init", 0))
+            reason = f"random init ({cfg.itss.domain})"
             scores = [None] * len(chosen)
         else:
             from activelo_dist.pipeline.itss import run_itss
@@ -268,7 +275,7 @@ class ActiveLoop:
         rec = st.round_record(r)
         rec.update(n_selected=len(ids), budget_pct=self.budget_pct(), epochs=epochs,
                    train_loss=res.loss, training_reused=reused,
-                   training_key=key)
+                   training_key=key, lr=[h.get("lr") for h in res.history])
         rec["wall_s"]["train"] = wall
         self._tracker().log_round(r, {"train_loss": rec["train_loss"], "budget_pct": rec["budget_pct"],
                                       "n_selected": len(ids), "wall_train_s": wall, **self._cost_metrics(r)})
@@ -322,6 +329,10 @@ class ActiveLoop:
         rec = st.round_record(r)
         rec["metrics"] = metrics
         rec["wall_s"]["evaluate"] = wall
+        # the per-sequence result the run folder keeps (activelo compare reads it; MLflow mirrors it)
+        rec["eval_path"] = str(protocol.write_round_eval(self.run_dir, protocol.round_eval_record(
+            res, self.strategy, self.seed, r, self.budget_pct(), len(st.selected),
+            {"global_epoch": st.global_epoch, "training_key": rec.get("training_key"), "wall_s": wall})))
         tracker = self._tracker()
         tracker.log_round(r, {**metrics, "wall_evaluate_s": wall, "budget_pct": self.budget_pct()})
         tracker.log_artifacts(out_dir, f"round{r:02d}/eval")
@@ -346,6 +357,14 @@ class ActiveLoop:
             table = pq.read_table(shared)
             path.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(shared, path)
+        elif self.strategy.needs_ground_truth:  # the oracle: true pose error, never AIS
+            from activelo_dist.pipeline.oracle import oracle_scores
+
+            table = oracle_scores(self.cfg, self._trained_checkpoint(r, "score"), read_catalog(self.catalog_path),
+                                  remaining, r)
+            path = write_scores(table, path)
+            if shared is not None:
+                write_scores(table, shared)
         else:
             table = score_sequences(self.cfg, self._trained_checkpoint(r, "score"), read_catalog(self.catalog_path),
                                     remaining, r, seed=self.seed)
@@ -369,8 +388,8 @@ class ActiveLoop:
         if not (self.cfg.strategy.share_training and key):
             return None
         h = hashlib.sha256()
-        h.update(json.dumps({"k": key, "seed": self.seed, "r": r, "ais": config_to_dict(self.cfg)["ais"]},
-                            sort_keys=True).encode())
+        h.update(json.dumps({"k": key, "seed": self.seed, "r": r, "ais": config_to_dict(self.cfg)["ais"],
+                             "oracle": self.strategy.needs_ground_truth}, sort_keys=True).encode())
         ids = remaining.take(pc.sort_indices(remaining)).cast(pa.large_string())  # order-free digest, columnar
         for buf in ids.buffers()[1:]:
             h.update(memoryview(buf))
@@ -394,6 +413,12 @@ class ActiveLoop:
             cols = {"sequence_id": ids}
         # columnar ranking: the pool's ids stay an arrow array; only the h chosen become Python
         top, scores_all = self.strategy.select_top(ids, cols, h, self._rng("select", r))
+        if "srl" in cols and "pil" in cols and len(ids):  # both AIS terms at work? (per round, state + MLflow)
+            from activelo_dist.pipeline.strategies import term_diagnostics
+
+            terms = term_diagnostics(cols, cfg.ais.h, cfg.ais)
+            st.round_record(r)["ais_terms"] = terms
+            self._tracker().log_round(r, terms)
         chosen = ids.take(pa.array(top, pa.int64())).to_pylist()
         new = [SelectionEntry(s, r + 1, f"{self.strategy.name} top-{h} of {len(ids)}",
                               float(scores_all[i]) if np.isfinite(scores_all[i]) else None)
@@ -427,14 +452,14 @@ class ActiveLoop:
             write_config(cfg, self.run_dir / "config.yaml")
             tracker.log_artifact(self.run_dir / "config.yaml", "")
             self.initial_selection()
-        last_round = 0 if self.strategy.selects_all else cfg.strategy.rounds
+        last_round = self.n_rounds
         r = 0
         while True:
             if not st.done(Step.TRAIN.at(r)):
                 self.train(r)
             is_last = (r >= last_round or not self.remaining_mask().any()
                        or len(st.selected) >= self._budget_cap())
-            if self.has_test and (r % cfg.strategy.eval_every == 0 or is_last) and not st.done(Step.EVAL.at(r)):
+            if self.has_test and (r in self.eval_rounds() or is_last) and not st.done(Step.EVAL.at(r)):
                 self.evaluate(r)
             if is_last:
                 break
@@ -539,10 +564,11 @@ def check_budget(cfg: Config, catalog_path: Path) -> None:
     n_pool, n_dom = catalog.count("pool"), catalog.count("pool", cfg.itss.domain)
     if cfg.itss.u > n_pool:
         raise ConfigError(f"itss.u = {cfg.itss.u} is larger than the pool ({n_pool} sequences in {catalog_path})")
-    uses_itss = any(get_strategy(n).init_from_itss and not get_strategy(n).selects_all for n in cfg.strategy.names)
-    if uses_itss and cfg.itss.u > n_dom:
+    uses_domain = any(not get_strategy(n).selects_all for n in cfg.strategy.names)  # ITSS and random_init
+    if uses_domain and cfg.itss.u > n_dom:
         raise ConfigError(f"itss.u = {cfg.itss.u} but the pool has only {n_dom} sequences of domain "
                           f"'{cfg.itss.domain}' (itss.domain) to choose the initial set from")
+    protocol.check_protocol(cfg, n_pool)
 
 
 def run_baselines(cfg: Config, catalog_path: Path, progress: ProgressWriter | None = None) -> list[dict]:

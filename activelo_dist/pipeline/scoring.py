@@ -28,7 +28,6 @@ import pyarrow.parquet as pq
 import ray
 
 from activelo_dist.config import Config
-from activelo_dist.core.ais import sequence_score
 from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
 
@@ -53,11 +52,50 @@ def scorer_kwargs(cfg: Config, checkpoint: str, round_idx: int, seed: int) -> di
             "round_idx": round_idx,
             "srl_max_residual_m": cfg.ais.srl_max_residual_m,
             "pil_normalise": cfg.ais.pil_normalise,
+            "pil_dense": cfg.ais.pil_dense,
         },
         "torch_threads": 1,
         "point_columns": cfg.data.point_columns,
         "pairs_per_forward": cfg.ais.batch_size,
     }
+
+
+def run_sequence_actors(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids, round_idx: int, seed: int,
+                        actor_cls, empty: pa.Table, num_actors: int | None = None, **extra) -> tuple[pa.Array, pa.Table]:
+    """The scoring job's Ray Data stage: catalog rows of ``sequence_ids`` through an actor pool of
+    ``actor_cls`` (a ``PairScorer``); returns the ids asked and one row per sequence scored, with
+    ``empty``'s schema, sorted by id."""
+    init_ray(cfg.ray)
+    if isinstance(sequence_ids, pa.ChunkedArray):
+        ids = sequence_ids.combine_chunks()
+    elif isinstance(sequence_ids, pa.Array):
+        ids = sequence_ids
+    else:
+        ids = pa.array(list(sequence_ids), pa.string())
+    sub = catalog.filter(pc.is_in(catalog.column("sequence_id"), value_set=ids))
+    batch = rows_per_batch(sub, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, cfg.ais.batch_size)
+    sub = sub.select(["root", "sequence_id"])
+    n_actors = num_actors or cfg.ais.num_actors
+    # k blocks of sequences: enough for every actor to get work, few enough to stay cheap
+    n = len(sub)
+    k = max(1, min(n, max(4 * n_actors, n // 256)))
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    blocks = [sub.slice(a, b - a) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+    kwargs = scorer_kwargs(cfg, checkpoint, round_idx, seed)
+    kwargs.update(stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence, **extra)
+    ds = ray.data.from_arrow(blocks).map_batches(
+        actor_cls,
+        fn_constructor_kwargs=kwargs,
+        compute=ray.data.ActorPoolStrategy(size=n_actors),
+        batch_size=max(1, min(batch, n // max(1, k))),
+        num_cpus=cfg.ais.cpus_per_actor,
+        # a dying actor is restarted and its batches retried: scores stay complete
+        max_restarts=3,
+        max_task_retries=3,
+    )
+    out = [t for t in ray.get(ds.to_arrow_refs()) if t.num_rows]
+    table = pa.concat_tables(out, promote_options="default") if out else empty
+    return ids, table.select(empty.schema.names).cast(empty.schema).sort_by("sequence_id")
 
 
 def score_sequences(
@@ -70,42 +108,13 @@ def score_sequences(
     num_actors: int | None = None,
 ) -> pa.Table:
     """Score the given sequences with the checkpoint; one row per sequence (see SCORE_COLUMNS)."""
-    init_ray(cfg.ray)
     if len(sequence_ids) == 0:
+        init_ray(cfg.ray)
         return _empty_scores()
-    if isinstance(sequence_ids, pa.ChunkedArray):
-        ids = sequence_ids.combine_chunks()
-    elif isinstance(sequence_ids, pa.Array):
-        ids = sequence_ids
-    else:
-        ids = pa.array(list(sequence_ids), pa.string())
-    sub = catalog.filter(pc.is_in(catalog.column("sequence_id"), value_set=ids))
-    batch = rows_per_batch(sub, cfg.ais.pair_stride, cfg.ais.max_pairs_per_sequence, cfg.ais.batch_size)
-    sub = sub.select(["root", "sequence_id"])
-    n_actors = num_actors or cfg.ais.num_actors
     t0 = time.perf_counter()
-    # k blocks of sequences: enough for every actor to get work, few enough to stay cheap
-    n = len(sub)
-    k = max(1, min(n, max(4 * n_actors, n // 256)))
-    edges = np.linspace(0, n, k + 1).round().astype(int)
-    blocks = [sub.slice(a, b - a) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
-    kwargs = scorer_kwargs(cfg, checkpoint, round_idx, seed)
-    kwargs.update(stride=cfg.ais.pair_stride, max_pairs=cfg.ais.max_pairs_per_sequence,
-                  fault_dir=str(cfg.root_path() / ".fault"))
-    ds = ray.data.from_arrow(blocks).map_batches(
-        _scorer_class(),
-        fn_constructor_kwargs=kwargs,
-        compute=ray.data.ActorPoolStrategy(size=n_actors),
-        batch_size=max(1, min(batch, n // max(1, k))),
-        num_cpus=cfg.ais.cpus_per_actor,
-        # a dying actor is restarted and its batches retried: scores stay complete
-        max_restarts=3,
-        max_task_retries=3,
-    )
-    blocks = [t for t in ray.get(ds.to_arrow_refs()) if t.num_rows]
-    table = pa.concat_tables(blocks, promote_options="default") if blocks else _empty_scores()
-    schema = _empty_scores().schema
-    table = table.select(schema.names).cast(schema).sort_by("sequence_id")
+    ids, table = run_sequence_actors(cfg, checkpoint, catalog, sequence_ids, round_idx, seed, _scorer_class(),
+                                     _empty_scores(), num_actors, fault_dir=str(cfg.root_path() / ".fault"))
+    n_actors = num_actors or cfg.ais.num_actors
     missing = ids.filter(pc.invert(pc.is_in(ids, value_set=table.column("sequence_id").combine_chunks()))).to_pylist()
     if missing:
         # sequences without a single scan pair cannot be scored; they keep NaN (ranked last)
@@ -116,11 +125,11 @@ def score_sequences(
             "n_pairs": pa.array([0] * len(missing), pa.int64()),
         })
         table = pa.concat_tables([table.select(extra.column_names), extra]).sort_by("sequence_id")
-    combined = sequence_score(
-        table.column("srl").to_numpy(), table.column("pil").to_numpy(),
-        cfg.ais.srl_weight, cfg.ais.pil_weight, normalise=cfg.ais.normalise,
-        normalise_pil=cfg.ais.normalise and cfg.ais.pil_normalise == "none",
-    )
+    from activelo_dist.pipeline.strategies import eq17
+
+    # the same Eq. 17 the activelo strategy selects by (one implementation)
+    combined = eq17(table.column("srl").to_numpy(), table.column("pil").to_numpy(),
+                    cfg.ais.srl_weight, cfg.ais.pil_weight, cfg.ais.pil_floor)
     table = table.append_column("combined", pa.array(combined))
     table = table.append_column("round", pa.array([round_idx] * len(table), pa.int64()))
     table = table.append_column("checkpoint_id", pa.array([Path(checkpoint).name] * len(table)))

@@ -1,13 +1,20 @@
-"""Selection strategies: one registry, the same loop.
+"""Selection strategies: one registry, the same loop, and Eq. 17 written once (``eq17``).
 
 A strategy turns the round's score table into an order over the remaining sequences; the base
 class owns ranking, ties (broken by sequence id, so results are reproducible) and NaN handling
 (unscorable sequences go last), and ``select_top`` is what the driver calls each round. What a
 strategy needs is declared as class attributes: ``needs_scores`` (AIS scoring before selecting),
-``init_from_itss`` (S_init from ITSS, else drawn at random per seed), ``selects_all`` (the full pool,
-no rounds). Strategies compose (as baal's ``CombineHeuristics``): ``Combine`` is a weighted sum of
-other strategies' scores, each optionally divided by its median; ActiveLO (Eq. 17) is
-``Combine([SRL, PIL])``.
+``needs_ground_truth`` (its scores read the pool's poses: only the diagnostic ``oracle``),
+``init_from_itss`` (S_init from ITSS, else drawn at random per seed from ``itss.domain``),
+``init_only`` (the 9 % set and no rounds: the ITSS ablation), ``selects_all`` (the full pool, no
+rounds) and ``diagnostic`` (a control, never a default; tables mark it).
+
+Eq. 17 (``eq17``) is the one combination of the two AIS terms: the selection of ``activelo``,
+``srl`` and ``pil`` and the scores table's ``combined`` column both call it. SRL (m) and PIL
+(unit-free) live on unrelated scales with unrelated shapes (PIL: a bulk of numerically consistent
+sequences near 0 and a tail), so each term becomes its mid-rank percentile over the sequences
+scored that round before the weighted sum; PIL values below ``pil_floor`` count as equal (they tie
+instead of being ordered by float noise). SRL-only and PIL-only are the weights (1, 0) and (0, 1).
 """
 
 from __future__ import annotations
@@ -19,18 +26,83 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from activelo_dist.core.ais import median_normalise
 from activelo_dist.errors import ConfigError
 
 if TYPE_CHECKING:
     from activelo_dist.config import AISConfig
 
+# PIL below this is the net's numerical resolution, not a measurement (docs/active_loop.md)
+PIL_FLOOR = 1e-3
+
+
+def midrank_percentile(x: np.ndarray, floor: float | None = None) -> np.ndarray:
+    """Each finite value's mid-rank percentile in (0, 1) among the finite values (ties share their
+    mid-rank); values below ``floor`` are tied at the floor; non-finite values stay NaN."""
+    from scipy.stats import rankdata
+
+    x = np.asarray(x, dtype=np.float64)
+    out = np.full(x.shape, np.nan)
+    ok = np.isfinite(x)
+    n = int(ok.sum())
+    if n:
+        v = x[ok] if floor is None else np.maximum(x[ok], float(floor))
+        out[ok] = (rankdata(v, method="average") - 0.5) / n
+    return out
+
+
+def eq17(srl: np.ndarray, pil: np.ndarray, srl_weight: float = 1.0, pil_weight: float = 1.0,
+         pil_floor: float = PIL_FLOOR) -> np.ndarray:
+    """Eq. 17 per sequence: ``α·pct(SRL) + β·pct(max(PIL, floor))`` (mid-rank percentiles).
+
+    The paper's ``(1/n)(α Σ SRL + β Σ PIL)`` adds quantities in metres and in rad² + m²; a
+    percentile makes each term scale-free, so α and β weigh ranks, and (1, 0) / (0, 1) order
+    exactly as SRL / PIL alone (PIL's sub-floor bulk tied). A term with weight 0 is left out
+    (its NaN does not matter); a NaN in a weighted term gives NaN (ranked last).
+    """
+    srl = np.asarray(srl, dtype=np.float64)
+    total = np.zeros(len(srl))
+    if srl_weight:
+        total = total + float(srl_weight) * midrank_percentile(srl)
+    if pil_weight:
+        total = total + float(pil_weight) * midrank_percentile(pil, pil_floor)
+    return total
+
+
+def top_h(ids, s: np.ndarray, h: int) -> set[str]:
+    """The ids of the best ``h`` by score (the strategies' order: NaN last, ties by id)."""
+    order = Strategy.rank_order_of(ids, s)[: max(int(h), 0)]
+    if isinstance(ids, (pa.Array, pa.ChunkedArray)):
+        return set(ids.take(pa.array(order, pa.int64())).to_pylist())
+    return {str(ids[i]) for i in order}
+
+
+def term_diagnostics(scores: dict[str, np.ndarray], h: int, ais_cfg: AISConfig | None = None) -> dict[str, float]:
+    """Do both terms act? |top-h(ActiveLO) \\ top-h(SRL)|, |top-h(ActiveLO) \\ top-h(PIL)|, Kendall τ(SRL, PIL)
+    and the share of PIL below the floor, on one round's score table."""
+    from scipy.stats import kendalltau
+
+    ids = scores["sequence_id"]
+    act, srl, pil = (get_strategy(n, ais_cfg) for n in ("activelo", "srl", "pil"))
+    t_act = top_h(ids, act.compute_score(scores, None), h)
+    t_srl = top_h(ids, srl.compute_score(scores, None), h)
+    t_pil = top_h(ids, pil.compute_score(scores, None), h)
+    floor = PIL_FLOOR if ais_cfg is None else ais_cfg.pil_floor
+    s, p = np.asarray(scores["srl"], np.float64), np.asarray(scores["pil"], np.float64)
+    ok = np.isfinite(s) & np.isfinite(p)
+    tau = float(kendalltau(s[ok], np.maximum(p[ok], floor)).statistic) if ok.sum() > 1 else float("nan")
+    return {"ais_top_h_not_in_srl": float(len(t_act - t_srl)), "ais_top_h_not_in_pil": float(len(t_act - t_pil)),
+            "ais_kendall_tau_srl_pil": tau,
+            "ais_pil_below_floor": float(np.mean(p[ok] < floor)) if ok.any() else float("nan")}
+
 
 class Strategy(ABC):
     name = "base"
     needs_scores = True  # whether the round runs AIS scoring before selecting
-    init_from_itss = True  # S_init from ITSS (else drawn at random)
+    needs_ground_truth = False  # its scores read the pool's poses (the oracle only; never AIS)
+    init_from_itss = True  # S_init from ITSS (else drawn at random from itss.domain)
+    init_only = False  # the initial set and no rounds (the ITSS ablation at 9 %)
     selects_all = False  # the 'full' row: whole pool, no rounds
+    diagnostic = False  # a control, never a default: every table marks it
 
     @abstractmethod
     def compute_score(self, scores: dict[str, np.ndarray], rng: np.random.Generator | None) -> np.ndarray:
@@ -53,6 +125,11 @@ class Strategy(ABC):
         s = np.asarray(s, dtype=np.float64)
         if len(s) != len(ids):
             raise ValueError(f"{self.name}: {len(s)} scores for {len(ids)} sequences")
+        return Strategy.rank_order_of(ids, s)
+
+    @staticmethod
+    def rank_order_of(ids, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=np.float64)
         key = np.where(np.isfinite(s), -s, np.inf)
         ids_arr = ids if isinstance(ids, (pa.Array, pa.ChunkedArray)) else pa.array([str(i) for i in ids], pa.string())
         table = pa.table({"key": key, "id": ids_arr})
@@ -70,7 +147,7 @@ class Strategy(ABC):
 
 
 class ScoreColumn(Strategy):
-    """Rank by one column of the AIS score table."""
+    """Rank by one column of the score table."""
 
     column = ""
 
@@ -78,58 +155,66 @@ class ScoreColumn(Strategy):
         return np.asarray(scores[self.column], dtype=np.float64)
 
 
-class SRLOnly(ScoreColumn):
-    name = "srl"
-    column = "srl"
-
-
-class PILOnly(ScoreColumn):
-    name = "pil"
-    column = "pil"
-
-
-class Combine(Strategy):
-    """Weighted sum of other strategies' scores; ``normalise[i]``: divide part i by its median first."""
-
-    name = "combine"
-
-    def __init__(self, parts: list[Strategy], weights: list[float], normalise: list[bool] | None = None):
-        if len(parts) != len(weights) or (normalise is not None and len(normalise) != len(parts)):
-            raise ValueError("Combine: one weight (and one normalise flag) per part")
-        self.parts, self.weights = list(parts), [float(w) for w in weights]
-        self.normalise = list(normalise) if normalise is not None else [False] * len(parts)
-        self.needs_scores = any(p.needs_scores for p in self.parts)
-
-    def compute_score(self, scores, rng):
-        total = None
-        for part, w, norm in zip(self.parts, self.weights, self.normalise, strict=True):
-            s = part.compute_score(scores, rng)
-            term = w * (median_normalise(s) if norm else s)
-            total = term if total is None else total + term
-        return np.zeros(len(scores["sequence_id"])) if total is None else total
-
-
-class ActiveLO(Combine):
-    """SRL + PIL (Eq. 17): ``srl_weight · SRL / median + pil_weight · PIL [/ median]``."""
+class ActiveLO(Strategy):
+    """Eq. 17 (``eq17``): ``srl_weight · pct(SRL) + pil_weight · pct(max(PIL, floor))``."""
 
     name = "activelo"
 
-    def __init__(self, srl_weight: float = 1.0, pil_weight: float = 1.0, normalise: bool = True,
-                 normalise_pil: bool | None = None):
-        super().__init__([SRLOnly(), PILOnly()], [srl_weight, pil_weight],
-                         [normalise, normalise if normalise_pil is None else normalise_pil])
-        self.srl_weight, self.pil_weight = float(srl_weight), float(pil_weight)
+    def __init__(self, srl_weight: float = 1.0, pil_weight: float = 1.0, pil_floor: float = PIL_FLOOR):
+        if srl_weight < 0 or pil_weight < 0 or srl_weight + pil_weight <= 0:
+            raise ConfigError(f"ais: srl_weight {srl_weight} and pil_weight {pil_weight} must be >= 0, not both 0")
+        self.srl_weight, self.pil_weight, self.pil_floor = float(srl_weight), float(pil_weight), float(pil_floor)
+
+    def compute_score(self, scores, rng):
+        return eq17(scores["srl"], scores["pil"], self.srl_weight, self.pil_weight, self.pil_floor)
+
+
+class SRLOnly(ActiveLO):
+    """Eq. 17 with weights (1, 0): SRL's order."""
+
+    name = "srl"
+
+    def __init__(self, pil_floor: float = PIL_FLOOR):
+        super().__init__(1.0, 0.0, pil_floor)
+
+
+class PILOnly(ActiveLO):
+    """Eq. 17 with weights (0, 1): PIL's order, the sub-floor bulk tied (then by id)."""
+
+    name = "pil"
+
+    def __init__(self, pil_floor: float = PIL_FLOOR):
+        super().__init__(0.0, 1.0, pil_floor)
+
+
+class Oracle(ScoreColumn):
+    """Positive control: the current model's true pose error on each remaining sequence (ground
+    truth; ``pipeline/oracle.py``), largest first. Diagnostic only: never a default, and the only
+    strategy whose scores read the pool's poses."""
+
+    name = "oracle"
+    column = "oracle_error"
+    needs_ground_truth = True
+    diagnostic = True
 
 
 class RandomSelection(Strategy):
-    """Seeded uniform choice; also draws the initial set at random (the paper's Random rows)."""
+    """Seeded uniform choice added to the same ITSS initial set as ActiveLO (the paper's Random rows)."""
 
     name = "random"
     needs_scores = False
-    init_from_itss = False
 
     def compute_score(self, scores, rng):
         return rng.random(len(scores["sequence_id"]))
+
+
+class RandomInit(RandomSelection):
+    """The ITSS ablation (the paper's Table II): the 9 % set drawn at random (seeded) from
+    ``itss.domain``, trained and evaluated, no rounds."""
+
+    name = "random_init"
+    init_from_itss = False
+    init_only = True
 
 
 class FullPool(Strategy):
@@ -148,7 +233,9 @@ STRATEGIES: dict[str, type[Strategy]] = {
     "srl": SRLOnly,
     "pil": PILOnly,
     "random": RandomSelection,
+    "random_init": RandomInit,
     "full": FullPool,
+    "oracle": Oracle,
 }
 
 
@@ -156,7 +243,9 @@ def get_strategy(name: str, ais_cfg: AISConfig | None = None) -> Strategy:
     """Factory: unpack the AIS section into plain arguments."""
     if name not in STRATEGIES:
         raise ConfigError(f"strategy.names: unknown strategy {name!r}; choose from {sorted(STRATEGIES)}")
-    if name == "activelo" and ais_cfg is not None:
-        return ActiveLO(ais_cfg.srl_weight, ais_cfg.pil_weight, ais_cfg.normalise,
-                        ais_cfg.normalise and ais_cfg.pil_normalise == "none")
+    floor = PIL_FLOOR if ais_cfg is None else ais_cfg.pil_floor
+    if name == "activelo":
+        return ActiveLO(1.0, 1.0, floor) if ais_cfg is None else ActiveLO(ais_cfg.srl_weight, ais_cfg.pil_weight, floor)
+    if name in ("srl", "pil"):
+        return STRATEGIES[name](floor)  # type: ignore[call-arg]
     return STRATEGIES[name]()

@@ -87,7 +87,7 @@ def bulk_plus_tail(n: int = 63, seed: int = 0) -> dict:
     srl = 0.04 * np.exp(0.3 * rng.normal(size=n))
     pil = 10 ** rng.uniform(-7, -4, n)  # bulk: below the 1e-3 floor (noise)
     tail = rng.choice(n, size=n // 5, replace=False)
-    pil[tail] = 10 ** rng.uniform(-3, -0.5, len(tail))
+    pil[tail] = 10 ** rng.uniform(-3, -1.5, len(tail))  # up to 0.03: too small to move SRL / median
     return {"sequence_id": np.array([f"s{i:02d}" for i in range(n)], dtype=object), "srl": srl, "pil": pil}
 
 

@@ -55,8 +55,13 @@ def test_every_strategy_runs_every_seed_and_shares_identical_work(seeded_run):
     assert c.column("pil").to_pylist() != a.column("pil").to_pylist()  # other seed, other augmentations
     # the same round-0 evaluation for activelo-s0 and srl-s0
     assert runs["activelo-s0"]["rounds"][0]["metrics"] == runs["srl-s0"]["rounds"][0]["metrics"]
-    # random draws its own initial set per seed
-    assert {s["reason"] for s in runs["random-s0"]["selected"] if s["round"] == 0} == {"random init"}
+    # random adds to the same ITSS initial set (the paper's protocol), so it shares that round-0 model too
+    for k in (0, 1):
+        rnd, act = runs[f"random-s{k}"], runs[f"activelo-s{k}"]
+        assert {s["reason"] for s in rnd["selected"] if s["round"] == 0} == {"itss"}
+        assert [s["sequence_id"] for s in rnd["selected"] if s["round"] == 0] == \
+            [s["sequence_id"] for s in act["selected"] if s["round"] == 0]
+        assert key[f"random-s{k}"][0] == key[f"activelo-s{k}"][0]
 
 
 def test_compare_has_seeds_paired_differences_and_classical_rows(seeded_run, tmp_path):

@@ -84,8 +84,10 @@ def draw_from_domain(catalog, domain: str, u: int, rng: np.random.Generator) -> 
 
 
 def _num(v):
-    if v is None:
-        return None
+    if v is None or isinstance(v, bool):
+        return v
+    if isinstance(v, (int, np.integer)):  # counts stay integers
+        return int(v)
     try:
         f = float(v)
     except (TypeError, ValueError):

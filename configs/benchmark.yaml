@@ -14,8 +14,9 @@
 # Sized for one 2-CPU machine: 512 points per scan, the default 2-level net with its dense
 # refinement, 3 frame pairs per pool sequence for training and for scoring, 3 AIS augmentations
 # (their passes without the dense refinement: ais.pil_dense, docs/active_loop.md), 2 scoring
-# actors. Doubling the rounds (h = 5, not 10) adds 3 Ray Train starts and 3 scoring jobs per run;
-# evaluating 4 budgets, not 2, doubles the evaluation time of each run.
+# actors. Against the former h = 10 x 3 rounds evaluated at 2 budgets (46 min measured, docs/results.md)
+# this adds 3 Ray Train starts, 3 scoring jobs and 2 evaluations per active run and 1.7x the
+# sequence-epochs (765 against 450): ~1.5 h estimated from that run's per-phase timings, not measured.
 storage:
   root: runs/benchmark
 data:

@@ -336,6 +336,7 @@ class ActiveLoop:
         tracker = self._tracker()
         tracker.log_round(r, {**metrics, "wall_evaluate_s": wall, "budget_pct": self.budget_pct()})
         tracker.log_artifacts(out_dir, f"round{r:02d}/eval")
+        tracker.log_artifact(Path(rec["eval_path"]), f"round{r:02d}")
         self._mark(Step.EVAL.at(r))
 
     def score(self, r: int) -> None:

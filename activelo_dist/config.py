@@ -281,6 +281,44 @@ class EvaluationConfig(Section):
     kiss_correct_kitti_scan: bool = False
 
 
+class Comparison(Section):
+    """``a`` − ``b`` on the per-sequence metric, averaged over ``budgets`` (a's; b's too unless
+    ``budget_b`` fixes b's budget, e.g. 100 for the full pool)."""
+
+    a: str
+    b: str
+    budgets: list[int] = Field(min_length=1)
+    budget_b: int | None = None
+
+
+class CompareConfig(Section):
+    """The analysis `activelo compare` runs, fixed before the benchmark (docs/results.md).
+
+    Primary endpoint: ``primary.a`` − ``primary.b`` as the mean over ``primary.budgets`` and the
+    test sequences of log(metric_a / metric_b) per seed, its mean over seeds with a 95 % t
+    interval and an exact sign-flip p-value (n >= 6 seeds to reach p < 0.05). Secondary
+    comparisons: the same statistic, Holm-adjusted as one family (a comparison without data or
+    between arms that share their model counts with p = 1). ``equivalence``: TOST on the same
+    statistic, equivalent when the 90 % interval of the geometric-mean ratio lies inside
+    [1 / (1 + margin), 1 + margin]."""
+
+    metric: Literal["t_rel", "r_rel", "rpe_t", "rpe_r"] = "t_rel"
+    alpha: float = Field(0.05, gt=0, lt=0.5)
+    primary: Comparison = Comparison(a="activelo", b="random", budgets=[23, 38, 52])
+    secondary: list[Comparison] = [
+        Comparison(a="activelo", b="random", budgets=[23]),
+        Comparison(a="activelo", b="random", budgets=[38]),
+        Comparison(a="activelo", b="random", budgets=[52]),
+        Comparison(a="activelo", b="srl", budgets=[23, 38, 52]),
+        Comparison(a="activelo", b="pil", budgets=[23, 38, 52]),
+        Comparison(a="oracle", b="random", budgets=[23, 38, 52]),
+        Comparison(a="activelo", b="random_init", budgets=[9]),
+    ]
+    equivalence: Comparison = Comparison(a="activelo", b="full", budgets=[52], budget_b=100)
+    # "Matches full training": t_rel within ±20 % of the full pool's (as a geometric-mean ratio).
+    equivalence_margin: float = Field(0.20, gt=0, lt=1)
+
+
 class TrackingConfig(Section):
     experiment: str = "activelo"
     enabled: bool = True
@@ -306,6 +344,7 @@ class Config(Section):
     evaluation: EvaluationConfig = EvaluationConfig()
     tracking: TrackingConfig = TrackingConfig()
     ray: RayConfig = RayConfig()
+    compare: CompareConfig = CompareConfig()
 
     # ---- derived locations -------------------------------------------------------------
     def root_path(self) -> Path:

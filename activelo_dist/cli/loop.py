@@ -1,4 +1,4 @@
-"""`activelo run` (the whole active loop) and `activelo compare` (Table I from MLflow)."""
+"""`activelo run` (the whole active loop) and `activelo compare` (Table I from the run folders)."""
 
 from __future__ import annotations
 
@@ -36,14 +36,14 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
 
             display = RunDisplay(con, exp_dir / PROGRESS_FILE)
             summary = run_active_loop(cfg, on_wait=display.tick)
-            if cfg.tracking.enabled:
-                from activelo_dist.pipeline.compare import compare as do_compare
+            from activelo_dist.pipeline.compare import compare_runs
 
-                con.status("Table I: reading the runs back from MLflow", ("compare",))
-                try:
-                    table_text = do_compare(cfg.mlflow_uri(), cfg.tracking.experiment, compare_dir)["text"]
-                except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
-                    logging.getLogger(__name__).warning("Table I not written: %s", exc)
+            con.status("Table I: reading the run folders", ("compare",))
+            try:
+                table_text = compare_runs(exp_dir, compare_dir, cfg.compare, cfg.root_path() / "baselines",
+                                          cfg.tracking.experiment)["table_text"]
+            except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
+                logging.getLogger(__name__).warning("Table I not written: %s", exc)
         for r in summary["runs"]:
             last = (r["rounds"] or [{}])[-1].get("metrics", {})
             drift = ", ".join(f"{k}={v:.3g}" for k, v in last.items() if k.startswith("avg/"))
@@ -55,7 +55,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
             typer.echo("")
         typer.echo(f"summary: {summary['summary_path']}")
         if table_text:
-            typer.echo(f"Table I and plots: {compare_dir}")
+            typer.echo(f"Table I, analysis, per-sequence tables and plots: {compare_dir}")
         if not verbose:
             typer.echo(f"log (Ray workers, every step): {log_path}")
         if cfg.tracking.enabled:
@@ -63,16 +63,28 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
 
     @app.command("compare")
     def compare(
-        experiment: str = typer.Option(..., "--experiment", "-e", help="MLflow experiment (tracking.experiment)."),
-        out: Path = typer.Option(..., "--out", "-o", help="Folder for table.md, table.json and PNG plots."),
+        out: Path = typer.Option(..., "--out", "-o", help="Folder for table.md, table.json, tidy.csv/.parquet, PNGs."),
+        runs: Path = typer.Option(None, "--runs", help="Folder of run folders (<strategy>-s<seed>/state.json); "
+                                  "default: the experiment folder of the config, unless --experiment is given."),
+        experiment: str = typer.Option("", "--experiment", "-e", help="Read the MLflow mirror of this experiment "
+                                       "instead of run folders (group values only: no per-sequence analysis)."),
+        baselines: Path = typer.Option(None, "--baselines", help="Folder of classical-baseline evaluation JSONs "
+                                       "(default: <runs>/baselines, or <storage.root>/baselines for the default runs)."),
         config: list[Path] = ConfigOpt,
         overrides: list[str] = SetOpt,
-        tracking_uri: str = typer.Option("", help="MLflow URI (default: the config's)."),
+        tracking_uri: str = typer.Option("", help="MLflow URI for --experiment (default: the config's)."),
     ) -> None:
-        """Table-I-style comparison of the strategies of one experiment, read back from MLflow."""
+        """Table I, the per-sequence tables and the analysis fixed in the config's `compare` section."""
         cfg = load(config, overrides)
-        from activelo_dist.pipeline.compare import compare as do_compare
+        from activelo_dist.pipeline.compare import compare as from_mlflow
+        from activelo_dist.pipeline.compare import compare_runs
 
-        res = do_compare(tracking_uri or cfg.mlflow_uri(), experiment, out)
+        if experiment and runs is None:
+            res = from_mlflow(tracking_uri or cfg.mlflow_uri(), experiment, out, cfg.compare)
+        else:
+            folder = runs if runs is not None else cfg.experiment_dir()
+            base = baselines if baselines is not None else (
+                folder / "baselines" if runs is not None else cfg.root_path() / "baselines")
+            res = compare_runs(folder, out, cfg.compare, base, experiment or folder.name)
         typer.echo(res["text"])
-        typer.echo(json.dumps({k: v for k, v in res.items() if k != "text"}))
+        typer.echo(json.dumps({k: v for k, v in res.items() if k not in ("text", "table_text")}))

@@ -41,7 +41,7 @@ CATALOG_SCHEMA = pa.schema(
 )
 REQUIRED = [f.name for f in CATALOG_SCHEMA]
 DEFAULTS = {"domain": "general", "weather": "clear", "snow_rate": 0.0, "n_dynamic": 0, "split": "pool", "group": ""}
-SPLITS = ("pool", "test")
+SPLITS = ("pool", "test", "val")
 
 
 def _check_unique(ids: pa.ChunkedArray, source: str) -> None:

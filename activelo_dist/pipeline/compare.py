@@ -1,14 +1,17 @@
-"""`activelo compare`: read the loop runs of an MLflow experiment back and write the paper's Table I.
+"""`activelo compare`: the paper's Table I and the pre-stated analysis, from the run folders.
+
+The source is the run folders (``pipeline.results``: one tidy table of strategy, seed, round,
+budget, group, sequence, metric, value); an MLflow experiment, the runs' mirror, can stand in
+for them with group-level values only. A (strategy, seed) is one run however many folders or
+MLflow runs hold it.
 
 Per budget (the selected share of the pool at an evaluated round): each strategy per test group
 (t_rel %, r_rel °/100 m; per-pair RPE where no segment is long enough), the best of each column in
-bold, every strategy as mean ± std over its seeds; the full-pool run as the 100 % row; the
-classical baselines the run evaluated (``evaluation.baselines``) as rows of their own. Then the
-paired differences (seeds paired: same seed = same training order and augmentations) with a 95 %
-confidence interval: ActiveLO − random, − SRL, − PIL per budget (at the smallest budget ActiveLO −
-random is the ITSS ablation: ITSS' initial set against random initial sets), and ActiveLO at its
-largest budget − the full pool. Also PNG plots of drift vs budget per strategy and of training
-cost vs budget, and a cost table.
+bold, every strategy as mean ± sample std (ddof 1) over its seeds; the full-pool run as the 100 %
+row; the classical baselines as rows of their own. Then the analysis fixed in the config's
+``compare`` section (``pipeline.stats``): the primary endpoint, the Holm-adjusted secondary
+comparisons and the equivalence test with the full pool, on per-sequence values; per-sequence
+tables; a cost table; PNG plots of drift vs budget and of training cost vs budget.
 """
 
 from __future__ import annotations
@@ -19,12 +22,16 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
-
 logger = logging.getLogger(__name__)
 
-ORDER = ["full", "random", "srl", "pil", "activelo"]
-LABEL = {"full": "Full (100%)", "random": "Random", "srl": "SRL", "pil": "PIL", "activelo": "ActiveLO"}
+ORDER = ["full", "random", "random_init", "srl", "pil", "activelo", "oracle", "anti"]
+LABEL = {"full": "Full (100%)", "random": "Random", "random_init": "Random init (ITSS ablation)", "srl": "SRL",
+         "pil": "PIL", "activelo": "ActiveLO", "oracle": "Oracle (diagnostic: ground truth)",
+         "anti": "Anti (diagnostic: lowest scores)"}
+
+
+def _order(s: str) -> int:
+    return ORDER.index(s) if s in ORDER else 99
 
 
 def load_runs(tracking_uri: str, experiment: str, kind: str = "loop") -> list[dict]:
@@ -51,74 +58,31 @@ def load_runs(tracking_uri: str, experiment: str, kind: str = "loop") -> list[di
             "strategy": run.data.tags.get("strategy", "?"),
             "seed": int(run.data.tags.get("seed", 0)),
             "status": run.info.status,
+            "start_time": run.info.start_time,
+            "kind": kind,
             "steps": dict(sorted(steps.items())),
         })
     return out
 
 
-EVAL_KEYS = ("t_rel", "r_rel", "rpe_t", "rpe_r")
-
-
-def _groups(runs: list[dict]) -> list[str]:
-    """Test groups: metric prefixes that carry evaluation keys (training logs other prefixes)."""
-    gs = set()
-    for r in runs:
-        for vals in r["steps"].values():
-            for k in vals:
-                g, _, name = k.partition("/")
-                if name in EVAL_KEYS and g != "avg":
-                    gs.add(g)
-    return sorted(gs)
-
-
-def _metric_kind(runs: list[dict], group: str) -> tuple[str, str]:
-    """t_rel/r_rel where any run has it for the group, else per-pair RPE (short sequences)."""
-    for r in runs:
-        for vals in r["steps"].values():
-            if f"{group}/t_rel" in vals:
-                return "t_rel", "r_rel"
-    return "rpe_t", "rpe_r"
-
-
-def evaluated_points(run: dict) -> list[tuple[float, dict]]:
-    """(budget %, metrics) for every step that carries evaluation metrics."""
-    pts = []
-    for _, vals in run["steps"].items():
-        if any(k.startswith("avg/") for k in vals) and "budget_pct" in vals:
-            pts.append((vals["budget_pct"], vals))
-    return pts
-
-
 def build_table(runs: list[dict]) -> dict:
-    """Nested: budget → strategy → column → (mean, std, n)."""
-    groups = _groups(runs)
-    cols = []
-    for g in groups + ["avg"]:
-        kt, kr = _metric_kind(runs, g) if g != "avg" else _metric_kind(runs, groups[0]) if groups else ("t_rel", "r_rel")
-        cols += [f"{g}/{kt}", f"{g}/{kr}"]
-    cells: dict[int, dict[str, dict[str, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
-    for run in runs:
-        for budget, vals in evaluated_points(run):
-            b = round(budget)
-            for c in cols:
-                if c in vals:
-                    cells[b][run["strategy"]][c].append(vals[c])
-    table: dict[int, dict[str, dict[str, tuple[float, float, int]]]] = {}  # budget % -> strategy -> column -> (mean, std, n)
-    for b in sorted(cells):
-        table[b] = {}
-        for s, cvals in cells[b].items():
-            table[b][s] = {c: (float(np.mean(v)), float(np.std(v)), len(v)) for c, v in cvals.items()}
-    return {"columns": cols, "groups": groups, "table": table}
+    """Table I from MLflow runs (``load_runs``): budget → strategy → column → (mean, sample std, n)."""
+    from activelo_dist.pipeline.results import records_from_mlflow, tidy_rows
+    from activelo_dist.pipeline.stats import group_table
+
+    return group_table(tidy_rows(records_from_mlflow(runs)))
 
 
 def render_markdown(t: dict, experiment: str) -> str:
     cols, table = t["columns"], t["table"]
     head = "| Budget | Strategy | " + " | ".join(c.replace("/", " ") for c in cols) + " |"
     lines = [f"## {experiment}: drift per test group (t_rel %, r_rel °/100 m; RPE m/° where sequences are < 100 m)",
+             "", "Each cell: mean ± sample standard deviation (ddof 1) over the n seeds of the row; "
+             "bold: the lowest mean of the column at that budget. Rows marked diagnostic use ground truth.",
              "", head, "|" + "---|" * (len(cols) + 2)]
     for b, per in table.items():
         best = {c: min((v[c][0] for v in per.values() if c in v), default=math.nan) for c in cols}
-        for s in sorted(per, key=lambda x: ORDER.index(x) if x in ORDER else 99):
+        for s in sorted(per, key=_order):
             cells = []
             for c in cols:
                 if c not in per[s]:
@@ -128,7 +92,7 @@ def render_markdown(t: dict, experiment: str) -> str:
                 txt = f"{m:.2f} ± {sd:.2f}" if n > 1 else f"{m:.2f}"
                 cells.append(f"**{txt}**" if len(per) > 1 and m == best[c] else txt)
             n_seeds = max(v[2] for v in per[s].values())
-            label = LABEL.get(s, s) + (f" (n={n_seeds})" if n_seeds > 1 else "")
+            label = LABEL.get(s, s) + f" (n={n_seeds})"
             lines.append(f"| {b}% | {label} | " + " | ".join(cells) + " |")
     for base in t.get("baselines", []):
         cells = [f"{base['metrics'][c]:.2f}" if c in base["metrics"] else "–" for c in cols]
@@ -136,95 +100,98 @@ def render_markdown(t: dict, experiment: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _t_quantile(df: int) -> float:
-    from scipy.stats import t as student_t
-
-    return float(student_t.ppf(0.975, df))
-
-
-def paired_difference(runs: list[dict], a: str, b: str, budget_a: float, budget_b: float, column: str) -> dict | None:
-    """Mean of (a − b) over the seeds both have at these budgets, with a 95 % t interval."""
-    def by_seed(strategy, budget):
-        out = {}
-        for run in runs:
-            if run["strategy"] != strategy:
-                continue
-            for bud, vals in evaluated_points(run):
-                if round(bud) == round(budget) and column in vals:
-                    out[run["seed"]] = vals[column]
-        return out
-
-    va, vb = by_seed(a, budget_a), by_seed(b, budget_b)
-    seeds = sorted(set(va) & set(vb))
-    if not seeds:
-        return None
-    d = np.array([va[k] - vb[k] for k in seeds])
-    mean = float(d.mean())
-    if len(d) > 1:
-        half = _t_quantile(len(d) - 1) * float(d.std(ddof=1)) / math.sqrt(len(d))
-    else:
-        half = math.inf
-    lo, hi = mean - half, mean + half
-    verdict = "undecided" if lo <= 0.0 <= hi else (f"{a} better" if hi < 0 else f"{a} worse")
-    return {"a": a, "b": b, "budget_a": round(budget_a), "budget_b": round(budget_b), "column": column,
-            "n": len(seeds), "seeds": seeds, "mean": mean, "ci95": [lo, hi], "verdict": verdict,
-            "diffs": d.tolist()}
-
-
-def paired_differences(runs: list[dict], t: dict) -> list[dict]:
-    """The comparisons the paper's claims rest on (lower drift is better, so a < 0 favours a)."""
-    cols = [c for c in t["columns"] if c.startswith("avg/")]
-    budgets = [b for b in t["table"] if b < 100]
-    out = []
-    for b in budgets:
-        for other in ("random", "srl", "pil"):
-            for c in cols:
-                d = paired_difference(runs, "activelo", other, b, b, c)
-                if d is not None:
-                    out.append(d)
-    if budgets and 100 in t["table"]:
-        for c in cols:
-            d = paired_difference(runs, "activelo", "full", max(budgets), 100, c)
-            if d is not None:
-                out.append(d)
-    return out
-
-
-def render_differences(diffs: list[dict]) -> str:
-    if not diffs:
+def render_sequences(st: dict, metric: str, strategies: list[str] | None = None) -> str:
+    """Per test sequence, per budget: mean ± sample std of ``metric`` over seeds per strategy."""
+    if not st["table"]:
         return ""
-    lines = ["## Paired differences (seeds paired; 95 % t interval; < 0 favours the first)", "",
-             "| comparison | budget | column | n | mean | 95 % CI | verdict |", "|---|---|---|---|---|---|---|"]
-    smallest = min(x["budget_a"] for x in diffs)
-    for d in diffs:
-        name = f"{LABEL.get(d['a'], d['a'])} − {LABEL.get(d['b'], d['b'])}"
-        if d["b"] == "random" and d["budget_a"] == smallest:
-            name += " (ITSS ablation)"
-        budget = f"{d['budget_a']}%" + (f" vs {d['budget_b']}%" if d["budget_b"] != d["budget_a"] else "")
-        lo, hi = d["ci95"]
-        ci = "–" if not math.isfinite(lo) else f"[{lo:+.2f}, {hi:+.2f}]"
-        lines.append(f"| {name} | {budget} | {d['column']} | {d['n']} | {d['mean']:+.2f} | {ci} | {d['verdict']} |")
+    lines = [f"## Per test sequence ({metric}; mean ± sample std over seeds)", ""]
+    for b, per in st["table"].items():
+        strat = [s for s in sorted(per, key=_order) if strategies is None or s in strategies]
+        if not strat:
+            continue
+        seqs = sorted({q for s in strat for q in per[s]}, key=lambda q: (st["group_of"].get(q, ""), q))
+        lines += [f"**{b} %**", "", "| sequence | group | " + " | ".join(LABEL.get(s, s) for s in strat) + " |",
+                  "|---|---|" + "---|" * len(strat)]
+        for q in seqs:
+            cells = []
+            for s in strat:
+                if q not in per[s]:
+                    cells.append("–")
+                    continue
+                m, sd, n = per[s][q]
+                cells.append(f"{m:.2f} ± {sd:.2f}" if n > 1 else f"{m:.2f}")
+            lines.append(f"| {q} | {st['group_of'].get(q, '')} | " + " | ".join(cells) + " |")
+        lines.append("")
     return "\n".join(lines) + "\n"
 
 
-def cost_rows(runs: list[dict]) -> list[dict]:
+def _cmp_name(c: dict) -> str:
+    name = f"{LABEL.get(c['a'], c['a'])} − {LABEL.get(c['b'], c['b'])}"
+    at = "/".join(str(b) for b in c["budgets"]) + " %"
+    if c.get("budget_b") is not None:
+        at += f" vs {c['budget_b']} %"
+    return f"{name} @ {at}"
+
+
+def _pct(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{100.0 * (x - 1.0):+.1f} %"
+
+
+def render_analysis(an: dict) -> str:
+    """The primary endpoint, the Holm-adjusted secondaries and the equivalence test."""
+    m = an["metric"]
+    lines = [f"## Analysis (per-sequence {m}; d = per-seed mean log ratio, < 0 favours the first arm)", "",
+             "Effect: exp(mean d) − 1, the change of the geometric-mean " + m + "; 95 % Student-t interval over "
+             "seeds; p: exact two-sided sign-flip test over seeds (n < 6 cannot reach p < 0.05: its smallest "
+             f"p is 2/2^n). Secondary p Holm-adjusted over the whole configured family. α = {an['alpha']}.", "",
+             "| comparison | role | n seeds | sequences | mean d | effect | 95 % CI of effect | p | p (Holm) | status |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+
+    def line(c: dict, role: str) -> str:
+        if c["status"] in ("no data", "shared model"):
+            why = "no data" if c["status"] == "no data" else "refused: same model by construction"
+            return f"| {_cmp_name(c)} | {role} | {c['n']} | – | – | – | – | – | – | {why} |"
+        lo, hi = c["ratio_ci95"]
+        ci = "–" if not math.isfinite(lo) else f"[{_pct(lo)}, {_pct(hi)}]"
+        holm_p = f"{c['p_holm']:.3f}" if "p_holm" in c else "–"
+        verdict = ("decided" if c["decided"] else "undecided") if c["status"] == "ok" else \
+            f"not decidable (n = {c['n']} < 6, min p {c['p_min']:.3f})"
+        nseq = f"{min(c['n_sequences'])}" if c["n_sequences"] else "–"
+        return (f"| {_cmp_name(c)} | {role} | {c['n']} | {nseq} | {c['mean']:+.3f} | {_pct(c['ratio'])} | {ci} | "
+                f"{c['p']:.3f} | {holm_p} | {verdict} |")
+
+    lines.append(line(an["primary"], "**primary**"))
+    for c in an["secondary"]:
+        lines.append(line(c, "secondary"))
+    eq = an["equivalence"]
+    lines.append(line(eq, "equivalence"))
+    lo_m, hi_m = eq["margin_ratio"]
+    lines += ["", f"Equivalence (TOST, margin stated in advance): {_cmp_name(eq)} is equivalent when the "
+              f"90 % interval of the ratio lies inside [{lo_m:.3f}, {hi_m:.3f}]."]
+    if "tost" in eq:
+        t = eq["tost"]
+        lo, hi = (math.exp(x) if math.isfinite(x) else x for x in t["ci"])
+        lines.append(f"Here: ratio {math.exp(t['mean']):.3f}, 90 % interval [{lo:.3f}, {hi:.3f}], "
+                     f"TOST p = {t['p']:.3f}: **{'equivalent' if t['equivalent'] else 'not shown equivalent'}**.")
+    else:
+        lines.append(f"Here: {eq['status']}.")
+    return "\n".join(lines) + "\n"
+
+
+def cost_rows(records) -> list[dict]:
+    """One row per run (records are deduplicated: a run is never counted twice)."""
     rows = []
-    for run in runs:
-        last = {}
-        for vals in run["steps"].values():
-            last.update(vals)
+    for rec in records:
+        c = rec.costs
         rows.append({
-            "strategy": run["strategy"], "seed": run["seed"],
-            "budget_pct": last.get("budget_pct"),
-            "sequence_epochs": last.get("cost_sequence_epochs"),
-            "sequence_passes_scored": last.get("cost_sequence_passes_scored"),
-            "paper_L_train": last.get("paper_L_train"), "paper_L_remain": last.get("paper_L_remain"),
-            "paper_L_full": last.get("paper_L_full"),
-            "wall_train_s": sum(v.get("wall_train_s", 0.0) for v in run["steps"].values()),
-            "wall_score_s": sum(v.get("wall_score_s", 0.0) for v in run["steps"].values()),
-            "wall_evaluate_s": sum(v.get("wall_evaluate_s", 0.0) for v in run["steps"].values()),
+            "strategy": rec.strategy, "seed": rec.seed, "budget_pct": c.get("budget_pct"),
+            "sequence_epochs": c.get("sequence_epochs"), "sequence_passes_scored": c.get("sequence_passes_scored"),
+            "paper_L_train": c.get("paper_L_train"), "paper_L_remain": c.get("paper_L_remain"),
+            "paper_L_full": c.get("paper_L_full"),
+            "wall_train_s": c.get("wall_train_s", 0.0), "wall_score_s": c.get("wall_score_s", 0.0),
+            "wall_evaluate_s": c.get("wall_evaluate_s", 0.0),
         })
-    return sorted(rows, key=lambda r: (ORDER.index(r["strategy"]) if r["strategy"] in ORDER else 99, r["seed"]))
+    return sorted(rows, key=lambda r: (_order(r["strategy"]), r["seed"]))
 
 
 def render_costs(rows: list[dict]) -> str:
@@ -245,7 +212,7 @@ def render_costs(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(runs: list[dict], t: dict, out_dir: Path) -> list[Path]:
+def plot(records, t: dict, out_dir: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -254,7 +221,7 @@ def plot(runs: list[dict], t: dict, out_dir: Path) -> list[Path]:
     paths = []
     kt, kr = t["columns"][-2], t["columns"][-1]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for s in sorted({r["strategy"] for r in runs}, key=lambda x: ORDER.index(x) if x in ORDER else 99):
+    for s in sorted({r.strategy for r in records}, key=_order):
         for ax, key in zip(axes, (kt, kr), strict=True):
             xs, ms, sds = [], [], []
             for b, per in t["table"].items():
@@ -279,16 +246,12 @@ def plot(runs: list[dict], t: dict, out_dir: Path) -> list[Path]:
     paths.append(p)
 
     fig, ax = plt.subplots(figsize=(5, 4))
-    for run in runs:
-        xs, ys = [], []
-        for vals in run["steps"].values():
-            if "budget_pct" in vals and "cost_sequence_epochs" in vals:
-                xs.append(vals["budget_pct"])
-                ys.append(vals["cost_sequence_epochs"] + vals.get("cost_sequence_passes_scored", 0))
-        if xs:
-            ax.plot(xs, ys, marker=".", label=f"{run['strategy']}-s{run['seed']}")
+    for r in cost_rows(records):
+        if r["budget_pct"] is not None and r["sequence_epochs"] is not None:
+            ax.scatter([r["budget_pct"]], [r["sequence_epochs"] + (r["sequence_passes_scored"] or 0)],
+                       label=f"{r['strategy']}-s{r['seed']}")
     ax.set_xlabel("budget (% of pool sequences)")
-    ax.set_ylabel("sequence-epochs trained + sequences scored")
+    ax.set_ylabel("sequence-epochs trained + sequences scored (final)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     p = out_dir / "cost_vs_budget.png"
@@ -298,23 +261,63 @@ def plot(runs: list[dict], t: dict, out_dir: Path) -> list[Path]:
     return paths
 
 
-def compare(tracking_uri: str, experiment: str, out_dir: str | Path) -> dict:
+def compare_records(records, out_dir: str | Path, cc, title: str, baselines=(), source: str = "") -> dict:
+    """Table I, the per-sequence tables, the analysis and the costs of deduplicated run records;
+    writes table.md, table.json, tidy.csv, tidy.parquet and the PNG plots into ``out_dir``."""
+    from activelo_dist.errors import ActiveLOError
+    from activelo_dist.pipeline.results import dedupe, tidy_rows, write_tidy
+    from activelo_dist.pipeline.stats import analysis, group_table, sequence_table
+
+    records = dedupe([r for r in records if r.kind == "loop"])
+    if not records:
+        raise ActiveLOError(f"{source or title}: no loop runs to compare (run 'activelo run' first)")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    runs = load_runs(tracking_uri, experiment)
-    if not runs:
+    rows = tidy_rows(records)
+    t = group_table(rows)
+    t["baselines"] = [{"method": b.strategy,
+                       "metrics": {f"{r['group']}/{r['metric']}": r["value"] for r in b.rows if r["sequence"] == ""}}
+                      for b in sorted(baselines, key=lambda b: b.strategy)]
+    seq = sequence_table(rows, cc.metric)
+    an = analysis(rows, cc)
+    costs = cost_rows(records)
+    md = (render_markdown(t, title) + "\n" + render_analysis(an) + "\n" + render_sequences(seq, cc.metric)
+          + "\n" + render_costs(costs))
+    from activelo_dist.data.outputs import atomic_write_text
+
+    atomic_write_text(out_dir / "table.md", md)
+    atomic_write_text(out_dir / "table.json", json.dumps(
+        {"source": source, "table": {str(k): v for k, v in t["table"].items()}, "std": "sample (ddof 1)",
+         "columns": t["columns"], "baselines": t["baselines"], "analysis": an, "costs": costs,
+         "runs": [{"strategy": r.strategy, "seed": r.seed, "source": r.source} for r in records]},
+        indent=1, default=float, allow_nan=True))
+    tidy = write_tidy(rows, out_dir)
+    pngs = plot(records, t, out_dir)
+    return {"markdown": str(out_dir / "table.md"), "tidy": [str(p) for p in tidy], "plots": [str(p) for p in pngs],
+            "n_runs": len(records), "text": md, "table_text": render_markdown(t, title)}
+
+
+def compare(tracking_uri: str, experiment: str, out_dir: str | Path, cc=None) -> dict:
+    """Table I from an MLflow experiment (its mirror of the runs; group-level values only)."""
+    from activelo_dist.config import CompareConfig
+    from activelo_dist.pipeline.results import records_from_mlflow
+
+    recs = records_from_mlflow(load_runs(tracking_uri, experiment))
+    if not recs:
         from activelo_dist.errors import ActiveLOError
 
         raise ActiveLOError(f"MLflow experiment {experiment!r} has no loop runs (run 'activelo run' first)")
-    t = build_table(runs)
-    t["baselines"] = [{"method": b["strategy"], "metrics": b["steps"].get(0, {})}
-                      for b in sorted(load_runs(tracking_uri, experiment, kind="baseline"), key=lambda b: b["strategy"])]
-    diffs = paired_differences(runs, t)
-    md = render_markdown(t, experiment) + "\n" + render_differences(diffs) + "\n" + render_costs(cost_rows(runs))
-    (out_dir / "table.md").write_text(md)
-    (out_dir / "table.json").write_text(json.dumps({"table": {str(k): v for k, v in t["table"].items()},
-                                                    "columns": t["columns"], "baselines": t["baselines"],
-                                                    "paired_differences": diffs, "costs": cost_rows(runs)},
-                                                   indent=1))
-    pngs = plot(runs, t, out_dir)
-    return {"markdown": str(out_dir / "table.md"), "plots": [str(p) for p in pngs], "n_runs": len(runs), "text": md}
+    base = records_from_mlflow(load_runs(tracking_uri, experiment, kind="baseline"))
+    return compare_records(recs, out_dir, cc or CompareConfig(), experiment, base, f"MLflow {experiment}")
+
+
+def compare_runs(runs_dir: str | Path, out_dir: str | Path, cc=None, baselines_dir: str | Path | None = None,
+                 title: str = "") -> dict:
+    """Table I and the analysis from run folders (``<strategy>-s<seed>/state.json`` + evaluations)."""
+    from activelo_dist.config import CompareConfig
+    from activelo_dist.pipeline.results import read_baselines, read_run_folders
+
+    runs_dir = Path(runs_dir)
+    recs = read_run_folders(runs_dir)
+    base = read_baselines(baselines_dir if baselines_dir is not None else runs_dir / "baselines")
+    return compare_records(recs, out_dir, cc or CompareConfig(), title or runs_dir.name, base, str(runs_dir))

@@ -24,6 +24,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from activelo_dist.errors import ConfigError, DataError
 
 GENERATOR_VERSION = "2"
+# Version of each preset's composition (sequence counts, lengths, splits), written beside a
+# generated pool (synth_preset.json) so a pool of an older composition is not taken for the
+# current one (``synth_job.check_pool_current``). benchmark 3: 18 test sequences of 300 scans
+# (6 per group) and a ``val`` split (2 per group) drawn from other seeds.
+PRESET_VERSIONS = {"tiny": "1", "quickstart": "1", "benchmark": "3"}
 
 SceneType = Literal["urban", "suburban", "open"]
 
@@ -156,7 +161,7 @@ class SequenceSpec(_Spec):
     sequence_id: str
     index: int = Field(ge=0)
     seed: int = Field(ge=0)
-    split: Literal["pool", "test"] = "pool"
+    split: Literal["pool", "test", "val"] = "pool"
     group: str = ""
     domain: str = "general"
     difficulty: float = 0.0
@@ -347,7 +352,7 @@ def _difficulties(rng: np.random.Generator, n: int) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 def _build_pool(name: str, seed: int, kitti_poses: str | Path | None, *, sensor: SensorSpec, kitti_seqs: list[str],
                 n_snowy: int, n_pool_scans: int, tests: dict[str, int], n_test_scans: int,
-                min_test_length_m: float) -> list[SequenceSpec]:
+                min_test_length_m: float, vals: dict[str, int] | None = None) -> list[SequenceSpec]:
     rng = _preset_rng(seed, name)
     specs: list[SequenceSpec] = []
     index = 0
@@ -364,6 +369,18 @@ def _build_pool(name: str, seed: int, kitti_poses: str | Path | None, *, sensor:
         for k in range(n):
             specs.append(_test_spec(index, f"{prefix[group]}{k}", group, seed, sensor, n_test_scans, rng, name,
                                     min_test_length_m))
+            index += 1
+    # Validation: the test generator with its own random stream and other sequence indices (so
+    # other per-sequence seeds); it never shares a sequence with the test split, and adding or
+    # removing validation sequences changes no test sequence.
+    val_rng = _preset_rng(seed, name + "-val")
+    val_prefix = {"dynamic": "val_dyn", "snowy_1": "val_s1_", "snowy_2": "val_s2_"}
+    index = max(index, 1000)
+    for group, n in (vals or {}).items():
+        for k in range(n):
+            spec = _test_spec(index, f"{val_prefix[group]}{k}", group, seed, sensor, n_test_scans, val_rng, name,
+                              min_test_length_m)
+            specs.append(spec.model_copy(update={"split": "val"}))
             index += 1
     return specs
 
@@ -403,10 +420,15 @@ def preset_quickstart(seed: int = 0, kitti_poses: str | Path | None = None) -> l
 
 
 def preset_benchmark(seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:
-    """The paper's protocol: 69 pool (11 KITTI 00-10 clear + 58 snowy) and 19 test (2/9/8)."""
+    """The paper's protocol: 69 pool (11 KITTI 00-10 clear + 58 snowy), 18 test (6 dynamic, 6 snowy_1,
+    6 snowy_2) and 6 val (2 per group) sequences; every test and val drive 300 scans, >= 250 m.
+
+    Test sequences are long enough for dozens of 100-200 m KITTI segments each, so a group's
+    t_rel rests on many segments of several drives rather than on one. ``val`` is for every tuning
+    decision (generator, net, schedule); ``test`` only for the reported numbers."""
     return _build_pool("benchmark", seed, kitti_poses, sensor=BENCH32, kitti_seqs=KITTI_SEQUENCES, n_snowy=58,
-                       n_pool_scans=36, tests={"dynamic": 2, "snowy_1": 9, "snowy_2": 8}, n_test_scans=110,
-                       min_test_length_m=105.0)
+                       n_pool_scans=36, tests={"dynamic": 6, "snowy_1": 6, "snowy_2": 6}, n_test_scans=300,
+                       min_test_length_m=250.0, vals={"dynamic": 2, "snowy_1": 2, "snowy_2": 2})
 
 
 def preset_tiny(seed: int = 0, kitti_poses: str | Path | None = None) -> list[SequenceSpec]:

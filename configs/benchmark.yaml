@@ -41,3 +41,24 @@ evaluation:
   baselines: [icp-po2po, icp-po2pl, kiss-icp, vgicp]
 tracking:
   experiment: benchmark
+# The analysis, fixed before the run (docs/results.md "Primary endpoint and analysis plan"; the
+# values below are also the defaults). Test split (preset benchmark v3): 18 sequences of 300
+# scans (6 dynamic, 6 snowy_1, 6 snowy_2) for the reported numbers only; every tuning decision
+# uses the val split (6 sequences, 2 per group, other seeds): --set evaluation.split=val.
+compare:
+  metric: t_rel
+  alpha: 0.05
+  # ActiveLO − random: per seed, the mean over 23/38/52 % and the test sequences of
+  # log(t_rel_activelo / t_rel_random); over seeds a 95 % t interval and an exact sign-flip p.
+  primary: {a: activelo, b: random, budgets: [23, 38, 52]}
+  secondary:  # Holm-adjusted as one family
+    - {a: activelo, b: random, budgets: [23]}
+    - {a: activelo, b: random, budgets: [38]}
+    - {a: activelo, b: random, budgets: [52]}
+    - {a: activelo, b: srl, budgets: [23, 38, 52]}
+    - {a: activelo, b: pil, budgets: [23, 38, 52]}
+    - {a: oracle, b: random, budgets: [23, 38, 52]}
+    - {a: activelo, b: random_init, budgets: [9]}
+  # "ActiveLO at 52 % matches full training": TOST, 90 % interval of the ratio inside [1/1.2, 1.2]
+  equivalence: {a: activelo, b: full, budgets: [52], budget_b: 100}
+  equivalence_margin: 0.20

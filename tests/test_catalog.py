@@ -51,6 +51,17 @@ def test_schema_checked_on_read(tmp_path):
         make_catalog([dict(sequence_id="a", root="/r", n_frames=3, n_scans=3, length_m=2.0, split="train")])
 
 
+def test_val_split_is_a_split_of_its_own():
+    from activelo_dist.data.catalog import Catalog
+
+    rows = [dict(sequence_id=s, root="/r", n_frames=3, n_scans=3, length_m=2.0, split=sp, group="dynamic")
+            for s, sp in (("p", "pool"), ("t", "test"), ("v", "val"))]
+    cat = Catalog(make_catalog(rows), "mem")
+    assert [r["sequence_id"] for r in cat.split("val").rows()] == ["v"]
+    assert [r["sequence_id"] for r in cat.split("test").rows()] == ["t"]
+    assert cat.pool_ids().to_pylist() == ["p"]
+
+
 def test_extra_columns_kept(tmp_path):
     t = make_catalog([dict(sequence_id="a", root="/r", n_frames=3, n_scans=3, length_m=2.0, scene="urban")])
     back = read_catalog(write_catalog(t, tmp_path / "c.parquet"))

@@ -1,4 +1,5 @@
-"""`activelo compare` against a real MLflow SQLite store filled through the driver's Tracker."""
+"""`activelo compare` against a real MLflow SQLite store filled through the driver's Tracker (the
+runs' mirror; tests/test_results.py has the run folders, the source)."""
 
 import subprocess
 import sys
@@ -39,14 +40,14 @@ def test_table_from_mlflow(store, tmp_path):
     t = build_table(runs)
     assert t["columns"] == ["dynamic/t_rel", "dynamic/r_rel", "snowy_1/t_rel", "snowy_1/r_rel", "avg/t_rel", "avg/r_rel"]
     m, sd, n = t["table"][9]["random"]["dynamic/t_rel"]
-    assert (m, sd, n) == (7.0, 1.0, 2)
+    assert (m, n) == (7.0, 2) and sd == pytest.approx(2 ** 0.5)  # sample std of (6, 8), ddof 1
     assert t["table"][100]["full"]["avg/t_rel"][0] == pytest.approx(0.75)
     res = compare(store.mlflow_uri(), "cmp", tmp_path / "out")
     md = (tmp_path / "out" / "table.md").read_text()
-    assert "| 9% | ActiveLO | **4.00** |" in md
-    assert "7.00 ± 1.00" in md
+    assert "| 9% | ActiveLO (n=1) | **4.00** |" in md
+    assert "7.00 ± 1.41" in md
     # at 23 % random seed 1 has dynamic t_rel 2.0 but the mean 3.0 ties ActiveLO: both bold
-    assert "| 23% | ActiveLO | **3.00** |" in md
+    assert "| 23% | ActiveLO (n=1) | **3.00** |" in md
     for p in res["plots"]:
         assert (tmp_path / "out" / p.split("/")[-1]).stat().st_size > 1000
 
@@ -62,34 +63,6 @@ def test_compare_cli_and_missing_experiment(store, tmp_path):
     assert r.returncode == 1 and "no experiment 'nope'" in r.stderr
 
 
-def test_paired_differences_and_their_interval(store):
-    from activelo_dist.pipeline.compare import paired_difference, paired_differences
-
-    cfg = store
-    _log_run(cfg, "activelo", 1, [(9, 5.0, 2.0), (23, 2.0, 2.0)])
-    runs = load_runs(cfg.mlflow_uri(), "cmp")
-    # seed 0: activelo avg 3.0 vs random 4.5; seed 1: 3.5 vs 6.5 -> differences -1.5, -3.0
-    d = paired_difference(runs, "activelo", "random", 9, 9, "avg/t_rel")
-    assert d["seeds"] == [0, 1] and d["diffs"] == pytest.approx([-1.5, -3.0])
-    assert d["mean"] == pytest.approx(-2.25)
-    half = 12.706204736 * 1.0606601717798212 / 2 ** 0.5  # t(0.975, 1) * sd / sqrt(n)
-    assert d["ci95"] == pytest.approx([-2.25 - half, -2.25 + half])
-    assert d["verdict"] == "undecided"  # two seeds: the interval spans 0
-    t = build_table(runs)
-    names = {(x["a"], x["b"], x["budget_a"], x["budget_b"]) for x in paired_differences(runs, t)}
-    assert ("activelo", "random", 9, 9) in names and ("activelo", "full", 23, 100) in names
-
-
-def test_verdict_when_the_interval_excludes_zero(store):
-    from activelo_dist.pipeline.compare import paired_difference
-
-    _log_run(store, "activelo", 1, [(9, 4.0, 3.0), (23, 2.0, 2.0)])
-    _log_run(store, "activelo", 2, [(9, 2.0, 3.0), (23, 2.0, 2.0)])
-    _log_run(store, "random", 2, [(9, 6.0, 4.0), (23, 2.0, 2.0)])
-    runs = load_runs(store.mlflow_uri(), "cmp")
-    # seed 0: 3.0 - 4.5 = -1.5; seed 1: 3.5 - 6.5 = -3.0; seed 2: 2.5 - 5.0 = -2.5
-    d = paired_difference(runs, "activelo", "random", 9, 9, "avg/t_rel")
-    assert d["n"] == 3 and d["mean"] == pytest.approx(-7.0 / 3)
-    assert d["ci95"][1] < 0 and d["verdict"] == "activelo better"
-    worse = paired_difference(runs, "random", "activelo", 9, 9, "avg/t_rel")
-    assert worse["verdict"] == "random worse"
+def test_mlflow_has_no_per_sequence_rows_so_the_analysis_says_no_data(store, tmp_path):
+    md = compare(store.mlflow_uri(), "cmp", tmp_path / "out")["text"]
+    assert "ActiveLO − Random @ 23/38/52 % | **primary** | 0 |" in md and "no data" in md

@@ -59,20 +59,35 @@ def test_every_strategy_runs_every_seed_and_shares_identical_work(seeded_run):
     assert {s["reason"] for s in runs["random-s0"]["selected"] if s["round"] == 0} == {"random init"}
 
 
-def test_compare_has_seeds_paired_differences_and_classical_rows(seeded_run, tmp_path):
+def test_compare_reads_the_run_folders_with_seeds_shared_models_and_classical_rows(seeded_run, tmp_path):
     root, _, env = seeded_run
-    r = subprocess.run([sys.executable, "-m", "activelo_dist", "compare", "--experiment", "seeds", "--out", str(tmp_path),
-                        "--set", f"storage.root={root}"], capture_output=True, text=True, timeout=120, env=env)
+    runs = root / "runs" / "seeds"
+    r = subprocess.run([sys.executable, "-m", "activelo_dist", "compare", "--runs", str(runs), "--baselines",
+                        str(root / "baselines"), "--out", str(tmp_path)], capture_output=True, text=True, timeout=120,
+                       env=env)
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "table.md").read_text()
     assert "ActiveLO (n=2)" in md and "Random (n=2)" in md and "SRL (n=2)" in md
     assert "kiss-icp (classical)" in md
-    assert "ActiveLO − Random (ITSS ablation)" in md
     out = json.loads((tmp_path / "table.json").read_text())
-    diffs = [d for d in out["paired_differences"] if d["b"] == "random"]
-    assert diffs and all(d["n"] == 2 and d["seeds"] == [0, 1] for d in diffs)
     assert [b["method"] for b in out["baselines"]] == ["kiss-icp"]
     assert any(k.startswith("avg/") for k in out["baselines"][0]["metrics"])
+    assert sorted((x["strategy"], x["seed"]) for x in out["runs"]) == sorted(
+        (s, k) for s in ("activelo", "srl", "random") for k in (0, 1))
+    # srl-s0 reused activelo-s0's round-0 evaluation (kept under shared_training): its per-sequence rows
+    # are read from there, and the two arms are not compared at that budget (one model by construction)
+    from activelo_dist.pipeline.results import read_run_folders, tidy_rows
+    from activelo_dist.pipeline.stats import analyse
+
+    rows = tidy_rows(read_run_folders(runs))
+    b0 = round(_state(root, "activelo-s0")["rounds"][0]["budget_pct"])
+    srl0 = {(r["sequence"], r["metric"]): r["value"] for r in rows
+            if r["strategy"] == "srl" and r["seed"] == 0 and r["round"] == 0 and r["sequence"]}
+    act0 = {(r["sequence"], r["metric"]): r["value"] for r in rows
+            if r["strategy"] == "activelo" and r["seed"] == 0 and r["round"] == 0 and r["sequence"]}
+    assert srl0 and srl0 == act0
+    assert analyse(rows, "activelo", "srl", [b0], metric="rpe_t")["status"] == "shared model"
+    assert analyse(rows, "activelo", "random", [b0], metric="rpe_t")["n"] == 2  # random trains its own
 
 
 def test_a_second_run_reuses_the_baselines(seeded_run):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import hashlib
 from pathlib import Path
 
@@ -286,19 +287,24 @@ def test_benchmark_preset_mirrors_the_paper_protocol(kitti_root):
     specs = build_preset("benchmark", seed=0, kitti_poses=kitti_root / "poses")
     pool = [s for s in specs if s.split == "pool"]
     test = [s for s in specs if s.split == "test"]
-    assert len(pool) == 69 and len(test) == 19
+    val = [s for s in specs if s.split == "val"]
+    assert len(pool) == 69 and len(test) == 18 and len(val) == 6
     general = [s for s in pool if s.domain == "general"]
     assert [s.sequence_id for s in general] == [f"kitti{i:02d}" for i in range(11)]
     assert all(s.weather.kind == "clear" and s.trajectory.source == "kitti" for s in general)
     snowy = [s for s in pool if s.domain == "snowy"]
     assert len(snowy) == 58 and all(s.weather.kind == "snow" for s in snowy)
-    groups = {g: [s for s in test if s.group == g] for g in ("dynamic", "snowy_1", "snowy_2")}
-    assert [len(v) for v in groups.values()] == [2, 9, 8]
-    assert all(s.weather.kind == "clear" and s.traffic.n_dynamic >= 20 for s in groups["dynamic"])
-    assert max(s.weather.rate for s in groups["snowy_1"]) < 2.5 <= min(s.weather.rate for s in groups["snowy_2"])
-    # Test drives: no stops, 110 scans, long enough for 100 m segments (cruise floored for it).
-    assert all(s.trajectory.stop_prob == 0 and s.trajectory.n_scans == 110 and s.trajectory.min_length_m == 105
-               and s.trajectory.cruise_speed_mps >= 1.2 * 105 * 10 / 109 - 1e-9 for s in test)
+    for split, n in ((test, 6), (val, 2)):
+        groups = {g: [s for s in split if s.group == g] for g in ("dynamic", "snowy_1", "snowy_2")}
+        assert [len(v) for v in groups.values()] == [n, n, n]
+        assert all(s.weather.kind == "clear" and s.traffic.n_dynamic >= 18 for s in groups["dynamic"])
+        assert max(s.weather.rate for s in groups["snowy_1"]) < 2.5 <= min(s.weather.rate for s in groups["snowy_2"])
+    # Test and val drives: no stops, 300 scans, long enough for dozens of 100-200 m segments
+    assert all(s.trajectory.stop_prob == 0 and s.trajectory.n_scans == 300 and s.trajectory.min_length_m == 250
+               and s.trajectory.cruise_speed_mps >= 1.2 * 250 * 10 / 299 - 1e-9 for s in test + val)
+    # val: the same generator with other seeds; no sequence (id or seed) shared with test
+    assert not {s.seed for s in val} & {s.seed for s in test + pool}
+    assert all(s.sequence_id.startswith("val_") for s in val)
     ids = [s.sequence_id for s in specs]
     assert len(set(ids)) == len(ids) and len({s.seed for s in specs}) == len(specs)
     # Heavy-tailed difficulty: most snowy sequences easy, a few hard; hard ones snow harder.
@@ -310,6 +316,29 @@ def test_benchmark_preset_mirrors_the_paper_protocol(kitti_root):
     # Same seed -> same specs; the preset seed changes them.
     assert build_preset("benchmark", seed=0, kitti_poses=kitti_root / "poses") == specs
     assert build_preset("benchmark", seed=1, kitti_poses=kitti_root / "poses") != specs
+
+
+def test_val_split_leaves_the_test_split_alone_and_old_pools_are_refused(kitti_root, tmp_path):
+    """Val sequences come from their own random stream: the pool and test specs are those the
+    preset builds without them; a pool written by an older preset version is not taken for this one."""
+    from activelo_dist.data.synth import presets
+    from activelo_dist.pipeline.synth_job import check_pool_current
+
+    with_val = build_preset("benchmark", seed=0, kitti_poses=kitti_root / "poses")
+    kw = dict(sensor=presets.BENCH32, kitti_seqs=presets.KITTI_SEQUENCES, n_snowy=58, n_pool_scans=36,
+              tests={"dynamic": 6, "snowy_1": 6, "snowy_2": 6}, n_test_scans=300, min_test_length_m=250.0)
+    without = presets._build_pool("benchmark", 0, kitti_root / "poses", **kw)
+    assert [s for s in with_val if s.split != "val"] == without
+    catalog = tmp_path / "pool" / "catalog.parquet"
+    catalog.parent.mkdir()
+    check_pool_current(catalog, "benchmark")  # no synth_preset.json: not a generated pool, not checked
+    meta = {"preset": "benchmark", "seed": 0, "generator_version": presets.GENERATOR_VERSION, "sequences": []}
+    (catalog.parent / "synth_preset.json").write_text(json.dumps(meta))  # written before preset versions
+    with pytest.raises(ConfigError, match="preset version 1, the code builds .* preset version 3"):
+        check_pool_current(catalog, "benchmark")
+    meta["preset_version"] = presets.PRESET_VERSIONS["benchmark"]
+    (catalog.parent / "synth_preset.json").write_text(json.dumps(meta))
+    check_pool_current(catalog, "benchmark")
 
 
 def test_kitti_replay_keeps_the_real_planar_trajectory(tmp_path, kitti_root):

@@ -196,3 +196,14 @@ def test_mlflow_duplicates_count_once(tmp_path):
     md = compare(cfg.mlflow_uri(), "dup", tmp_path / "out")["text"]
     assert "| 9% | Random (n=1) |" in md
     assert md.count("| random-s0 |") == 1
+
+
+def test_only_run_folders_are_read_and_a_bad_state_names_its_file(runs):
+    (runs / "ray_results" / "train-x").mkdir(parents=True)
+    (runs / "ray_results" / "train-x" / "state.json").write_text("{}")  # another tool's state.json
+    assert len(read_run_folders(runs)) == 12
+    (runs / "random-s0" / "state.json").write_text("{\"seed\": 0}")
+    from activelo_dist.errors import DataError
+
+    with pytest.raises(DataError, match=r"random-s0/state.json: not a run state"):
+        read_run_folders(runs)

@@ -38,6 +38,7 @@ SEQUENCE_METRICS = ("t_rel", "r_rel", "rpe_t", "rpe_r", "n_segments", "n_pairs",
 GROUP_METRICS = ("t_rel", "r_rel", "rpe_t", "rpe_r")
 _EVAL_NEW = re.compile(r"^eval_r(\d+)\.json$")
 _EVAL_OLD = re.compile(r"^eval_round(\d+)$")
+_RUN_NAME = re.compile(r"^.+-s\d+$")  # <strategy>-s<seed> (pipeline.driver.run_name)
 
 
 @dataclass
@@ -105,8 +106,12 @@ def _shared_eval(run_dir: Path, key: str, metrics: dict) -> Path | None:
             groups = read_eval_file(p)["groups"]
         except DataError:
             continue
-        if all(abs((_num((groups.get(k.split("/")[0]) or {}).get(k.split("/")[1])) or math.nan) - v) < 1e-9
-               for k, v in metrics.items() if "/" in k and not k.startswith("avg/")):
+        def same(name: str, v) -> bool:
+            g, _, k = name.partition("/")
+            found = _num((groups.get(g) or {}).get(k))
+            return found is not None and _num(v) is not None and abs(found - float(v)) < 1e-9
+
+        if all(same(k, v) for k, v in metrics.items() if "/" in k and not k.startswith("avg/")):
             return p
     return None
 
@@ -193,7 +198,7 @@ def read_run_folders(root: str | Path) -> list[RunRecord]:
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"{root}: no such folder of runs")
-    states = sorted(root.rglob("state.json"))
+    states = sorted(p for p in root.rglob("state.json") if _RUN_NAME.match(p.parent.name))
     recs = [read_run_folder(p.parent) for p in states if "shared_training" not in p.parts]
     if not recs:
         raise DataError(f"{root}: no run folder (<strategy>-s<seed>/state.json) found")
@@ -202,7 +207,7 @@ def read_run_folders(root: str | Path) -> list[RunRecord]:
 
 def read_baselines(folder: str | Path) -> list[RunRecord]:
     """Classical baselines: every evaluation JSON in ``folder`` with a ``method`` (one row set each)."""
-    out = []
+    out: list[RunRecord] = []
     folder = Path(folder)
     if not folder.is_dir():
         return out

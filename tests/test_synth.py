@@ -334,7 +334,7 @@ def test_val_split_leaves_the_test_split_alone_and_old_pools_are_refused(kitti_r
     check_pool_current(catalog, "benchmark")  # no synth_preset.json: not a generated pool, not checked
     meta = {"preset": "benchmark", "seed": 0, "generator_version": presets.GENERATOR_VERSION, "sequences": []}
     (catalog.parent / "synth_preset.json").write_text(json.dumps(meta))  # written before preset versions
-    with pytest.raises(ConfigError, match="preset version 1, the code builds .* preset version 3"):
+    with pytest.raises(ConfigError, match="preset version unrecorded, the code builds .* preset version 3"):
         check_pool_current(catalog, "benchmark")
     meta["preset_version"] = presets.PRESET_VERSIONS["benchmark"]
     (catalog.parent / "synth_preset.json").write_text(json.dumps(meta))

@@ -129,7 +129,7 @@ def check_pool_current(catalog_path: str | Path, preset_name: str) -> None:
         raise ConfigError(f"{meta_path}: not readable JSON ({exc})") from None
     if meta.get("preset") != preset_name:
         return  # another preset's pool given on purpose (data.catalog); nothing to compare
-    found = (str(meta.get("generator_version", "")), str(meta.get("preset_version", "1")))
+    found = (str(meta.get("generator_version", "unrecorded")), str(meta.get("preset_version", "unrecorded")))
     want = (GENERATOR_VERSION, PRESET_VERSIONS.get(preset_name, ""))
     if found != want:
         raise ConfigError(

@@ -26,8 +26,9 @@ from activelo_dist.errors import ConfigError, DataError
 GENERATOR_VERSION = "2"
 # Version of each preset's composition (sequence counts, lengths, splits), written beside a
 # generated pool (synth_preset.json) so a pool of an older composition is not taken for the
-# current one (``synth_job.check_pool_current``). benchmark 3: 18 test sequences of 300 scans
-# (6 per group) and a ``val`` split (2 per group) drawn from other seeds.
+# current one (``synth_job.check_pool_current``; pools written before this record have none).
+# benchmark 3: 18 test sequences of 300 scans (6 per group) and a ``val`` split (2 per group)
+# drawn from other seeds; before it, 19 test sequences of 110 scans (2/9/8) and no val split.
 PRESET_VERSIONS = {"tiny": "1", "quickstart": "1", "benchmark": "3"}
 
 SceneType = Literal["urban", "suburban", "open"]

@@ -1,7 +1,8 @@
 # The paper's protocol on the `benchmark` synthetic pool, every strategy over 3 seeds, the four
 # classical baselines, in one `activelo run --config configs/benchmark.yaml` (docs/results.md).
-# Pool: 69 sequences (11 clear replays of KITTI 00-10 + 58 snowy); test: 19 sequences drawn from
-# the pool's world (dynamic 2, snowy_1 light 9, snowy_2 heavy 8; docs/synth.md).
+# Pool: 69 sequences (11 clear replays of KITTI 00-10 + 58 snowy); test: 18 sequences of 300 scans
+# drawn from the pool's world (dynamic 6, snowy_1 light 6, snowy_2 heavy 6) and val: 6 (2 per
+# group, other seeds) for tuning (preset version 3; docs/synth.md).
 # Budgets: 6 initial sequences (ITSS; random draws its own), +10 per round for 3 rounds:
 # 6 / 16 / 26 / 36 sequences = 9 / 23 / 38 / 52 % of the pool, evaluated at 9 and 52 %.
 # Schedule: 10 epochs first, +5 per round (25 global epochs at 52 %), the full pool 15 epochs
@@ -10,7 +11,7 @@
 # wall time and where it goes): 512 points per scan, the default 2-level net with its dense
 # refinement (~18 training pairs/s on one core), 3 frame pairs per pool sequence for training
 # and for scoring (evenly spread over each 35-pair sequence), 3 AIS augmentations, 2 scoring
-# actors; evaluation uses every pair of the 19 test sequences (2090 pairs). Fewer rounds of
+# actors; evaluation uses every pair of the 18 test sequences (5382 pairs). Fewer rounds of
 # more sequences (h = 10, not 5) halve the fixed per-round costs (Ray Train start ~20 s,
 # scoring job start) at the same budgets; evaluating at 2 of the 4 budgets halves the
 # evaluation time. activelo/srl/pil share their round-0 model, evaluation and scores per seed.

@@ -207,3 +207,12 @@ def test_only_run_folders_are_read_and_a_bad_state_names_its_file(runs):
 
     with pytest.raises(DataError, match=r"random-s0/state.json: not a run state"):
         read_run_folders(runs)
+
+
+def test_table_json_is_strict_json(runs, tmp_path):
+    from activelo_dist.pipeline.compare import compare_runs
+
+    compare_runs(runs, tmp_path / "out")  # the srl/oracle/full comparisons have no data: NaN means
+    out = json.loads((tmp_path / "out" / "table.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert out["analysis"]["primary"]["p"] == pytest.approx(6 / 64)
+    assert out["analysis"]["secondary"][3]["status"] == "no data" and out["analysis"]["secondary"][3]["mean"] is None

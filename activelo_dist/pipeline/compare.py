@@ -283,14 +283,14 @@ def compare_records(records, out_dir: str | Path, cc, title: str, baselines=(), 
     costs = cost_rows(records)
     md = (render_markdown(t, title) + "\n" + render_analysis(an) + "\n" + render_sequences(seq, cc.metric)
           + "\n" + render_costs(costs))
-    from activelo_dist.data.outputs import atomic_write_text
+    from activelo_dist.data.outputs import atomic_write_text, json_safe
 
     atomic_write_text(out_dir / "table.md", md)
-    atomic_write_text(out_dir / "table.json", json.dumps(
+    atomic_write_text(out_dir / "table.json", json.dumps(json_safe(
         {"source": source, "table": {str(k): v for k, v in t["table"].items()}, "std": "sample (ddof 1)",
          "columns": t["columns"], "baselines": t["baselines"], "analysis": an, "costs": costs,
-         "runs": [{"strategy": r.strategy, "seed": r.seed, "source": r.source} for r in records]},
-        indent=1, default=float, allow_nan=True))
+         "runs": [{"strategy": r.strategy, "seed": r.seed, "source": r.source} for r in records]}),
+        indent=1, allow_nan=False))
     tidy = write_tidy(rows, out_dir)
     pngs = plot(records, t, out_dir)
     return {"markdown": str(out_dir / "table.md"), "tidy": [str(p) for p in tidy], "plots": [str(p) for p in pngs],

@@ -95,6 +95,13 @@ def read_eval_file(path: Path) -> dict:
             "groups": obj.get("groups") or {}, "avg": obj.get("avg") or {}}
 
 
+def _same_value(groups: dict, name: str, v) -> bool:
+    """Whether the pooled value ``name`` ("<group>/<metric>") of ``groups`` is ``v``."""
+    g, _, k = name.partition("/")
+    found, want = _num((groups.get(g) or {}).get(k)), _num(v)
+    return found is not None and want is not None and abs(found - want) < 1e-9
+
+
 def _shared_eval(run_dir: Path, key: str, metrics: dict) -> Path | None:
     """Today's shared evaluation of training ``key``: the folder of the storage root whose pooled
     group values are the round's (several evaluation settings may have left one each)."""
@@ -106,12 +113,7 @@ def _shared_eval(run_dir: Path, key: str, metrics: dict) -> Path | None:
             groups = read_eval_file(p)["groups"]
         except DataError:
             continue
-        def same(name: str, v) -> bool:
-            g, _, k = name.partition("/")
-            found = _num((groups.get(g) or {}).get(k))
-            return found is not None and _num(v) is not None and abs(found - float(v)) < 1e-9
-
-        if all(same(k, v) for k, v in metrics.items() if "/" in k and not k.startswith("avg/")):
+        if all(_same_value(groups, k, v) for k, v in metrics.items() if "/" in k and not k.startswith("avg/")):
             return p
     return None
 

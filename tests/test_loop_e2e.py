@@ -87,6 +87,8 @@ def test_run_completes_and_logs_everything(uninterrupted):
     final = {a.path for a in client.list_artifacts(run.info.run_id, "final")}
     assert "final/model" in final and "final/selected_final.json" in final
     assert (root / "runs/e2e/activelo-s0/eval_round01/evaluation.json").is_file()
+    # the run's Table I is built from its run folders (tidy table beside it), not read back from MLflow
+    assert (root / "runs/e2e/compare/tidy.csv").is_file() and "| ActiveLO (n=1) |" in r.stdout
 
 
 def test_compare_reads_the_run_back(uninterrupted, tmp_path):
@@ -96,6 +98,14 @@ def test_compare_reads_the_run_back(uninterrupted, tmp_path):
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "table.md").read_text()
     assert "ActiveLO" in md and "avg rpe_t" in md
+    # the run folders give the same Table I (and per-sequence rows MLflow does not hold)
+    r = subprocess.run([sys.executable, "-m", "activelo_dist", "compare", "--runs", str(root / "runs" / "e2e"),
+                        "--out", str(tmp_path / "folders")], capture_output=True, text=True, timeout=120, env=_env())
+    assert r.returncode == 0, r.stderr
+    table = md[:md.index("## Analysis")]
+    assert (tmp_path / "folders" / "table.md").read_text().startswith(table)
+    tidy = (tmp_path / "folders" / "tidy.csv").read_text()
+    assert ",test_" in tidy  # per-sequence rows
 
 
 def test_killed_run_resumes_to_the_same_selection(uninterrupted, tiny_pool, tmp_path):

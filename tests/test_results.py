@@ -216,3 +216,21 @@ def test_table_json_is_strict_json(runs, tmp_path):
     out = json.loads((tmp_path / "out" / "table.json").read_text(), parse_constant=lambda c: pytest.fail(c))
     assert out["analysis"]["primary"]["p"] == pytest.approx(6 / 64)
     assert out["analysis"]["secondary"][3]["status"] == "no data" and out["analysis"]["secondary"][3]["mean"] is None
+
+
+def test_paper_costs_from_the_run_folder_match_the_old_benchmark(tmp_path):
+    """6 ITSS sequences of 69, +10 per round for 3 rounds, 10 / 5 epochs, full 15: the paper's
+    formulas give L_train 450 (60 + (16 + 26 + 36) × 5), L_remain 159 (63 + 53 + 43), L_full 1035."""
+    from activelo_dist.config import write_config
+    from activelo_dist.pipeline.driver import SelectionEntry
+
+    cfg = load_config(None, ["ais.h=10", "strategy.epochs_init=10", "strategy.epochs_round=5",
+                             "strategy.epochs_full=15", "strategy.rounds=3"])
+    d = write_run(tmp_path, "activelo", 0, {3: {q: BASE[q] for q in SEQS}}, {3: 100 * 36 / 69})
+    st = json.loads((d / "state.json").read_text())
+    st["selected"] = [SelectionEntry(f"s{i}", 0 if i < 6 else 1 + (i - 6) // 10, "x").to_json() for i in range(36)]
+    st["rounds"][3]["n_selected"] = 36
+    (d / "state.json").write_text(json.dumps(st))
+    write_config(cfg, d / "config.yaml")
+    c = read_run_folder(d).costs
+    assert (c["paper_L_train"], c["paper_L_remain"], c["paper_L_full"]) == (450, 159, 1035)

@@ -163,6 +163,7 @@ def read_run_folder(run_dir: str | Path) -> RunRecord:
     if rounds:
         last = rounds[max(rounds)]
         rec.costs["budget_pct"] = last.get("budget_pct")
+        rec.costs.update(_paper_costs(run_dir, state, max(rounds)))
     for r in sorted(set(rounds) | set(files)):
         info = rounds.get(r, {})
         ev = read_eval_file(files[r]) if r in files else None
@@ -193,6 +194,32 @@ def read_run_folder(run_dir: str | Path) -> RunRecord:
             if k in GROUP_METRICS and (g, k) not in seen and _num(v) is not None:
                 rec.rows.append(_row(rec, r, budget, model, g, "", k, _num(v)))
     return rec
+
+
+def _paper_costs(run_dir: Path, state: dict, r: int) -> dict:
+    """The paper's L_train, L_remain and L_full at the run's last round, as the driver logs them
+    (``ActiveLoop._cost_metrics``), from the run's ``config.yaml`` and its state; {} without the
+    config."""
+    import yaml
+
+    from activelo_dist.core.ais import cost_full, cost_remain, cost_train
+
+    try:
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
+        sc, h = cfg.get("strategy") or {}, int((cfg.get("ais") or {}).get("h", 0))
+        e_init, e_round, e_full = int(sc["epochs_init"]), int(sc["epochs_round"]), int(sc["epochs_full"])
+        rec = state["rounds"][r]
+        n_pool = int(round(100.0 * int(rec["n_selected"]) / float(rec["budget_pct"])))
+    except (OSError, ValueError, KeyError, TypeError, IndexError, ZeroDivisionError, yaml.YAMLError):
+        return {}
+    n_init = sum(1 for s in state.get("selected", []) if int(s.get("round", -1)) == 0)
+    out = {"paper_L_full": cost_full(n_pool, e_full)}
+    if r > 0:
+        out.update(paper_L_train=cost_train(n_init, h, r - 1, e_init, e_round),
+                   paper_L_remain=cost_remain(n_pool, n_init, h, r - 1))
+    else:
+        out.update(paper_L_train=n_init * e_init, paper_L_remain=0)
+    return out
 
 
 def read_run_folders(root: str | Path) -> list[RunRecord]:

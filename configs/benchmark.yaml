@@ -1,6 +1,9 @@
 # The paper's protocol on the `benchmark` synthetic pool, in one `activelo run --config configs/benchmark.yaml`
 # (docs/results.md; the deviations from the paper are in docs/active_loop.md "Protocol").
-# Pool: 69 sequences (11 clear replays of KITTI 00-10 + 58 snowy); test split: docs/synth.md.
+# Pool: 69 sequences (11 clear replays of KITTI 00-10 + 58 snowy); test: 18 sequences of 300 scans
+# drawn from the pool's world (dynamic 6, snowy_1 light 6, snowy_2 heavy 6) and val: 6 (2 per
+# group, other seeds) for tuning (preset version 3; docs/synth.md). Evaluation uses every pair of
+# the 18 test sequences (5382 pairs, 2.6x the former test set's 2071).
 # Protocol (paper Section IV): 6 initial sequences by ITSS from itss.domain (general), +5 per round
 # for 6 rounds: 6 / 11 / 16 / 21 / 26 / 31 / 36 sequences; evaluated at the paper's budgets
 # 9 / 23 / 38 / 52 % (rounds 0 / 2 / 4 / 6: 8.7 / 23.2 / 37.7 / 52.2 %). `random` adds random
@@ -16,7 +19,7 @@
 # (their passes without the dense refinement: ais.pil_dense, docs/active_loop.md), 2 scoring
 # actors. Against the former h = 10 x 3 rounds evaluated at 2 budgets (46 min measured, docs/results.md)
 # this adds 3 Ray Train starts, 3 scoring jobs and 2 evaluations per active run and 1.7x the
-# sequence-epochs (765 against 450): ~1.5 h estimated from that run's per-phase timings, not measured.
+# sequence-epochs (765 against 450): ~1.5 h estimated from that run's per-phase timings before the longer test set, not measured.
 storage:
   root: runs/benchmark
 data:
@@ -46,3 +49,24 @@ evaluation:
   baselines: [icp-po2po, icp-po2pl, kiss-icp, vgicp]
 tracking:
   experiment: benchmark
+# The analysis, fixed before the run (docs/results.md "Primary endpoint and analysis plan"; the
+# values below are also the defaults). Test split (preset benchmark v3): 18 sequences of 300
+# scans (6 dynamic, 6 snowy_1, 6 snowy_2) for the reported numbers only; every tuning decision
+# uses the val split (6 sequences, 2 per group, other seeds): --set evaluation.split=val.
+compare:
+  metric: t_rel
+  alpha: 0.05
+  # ActiveLO − random: per seed, the mean over 23/38/52 % and the test sequences of
+  # log(t_rel_activelo / t_rel_random); over seeds a 95 % t interval and an exact sign-flip p.
+  primary: {a: activelo, b: random, budgets: [23, 38, 52]}
+  secondary:  # Holm-adjusted as one family
+    - {a: activelo, b: random, budgets: [23]}
+    - {a: activelo, b: random, budgets: [38]}
+    - {a: activelo, b: random, budgets: [52]}
+    - {a: activelo, b: srl, budgets: [23, 38, 52]}
+    - {a: activelo, b: pil, budgets: [23, 38, 52]}
+    - {a: oracle, b: random, budgets: [23, 38, 52]}
+    - {a: activelo, b: random_init, budgets: [9]}
+  # "ActiveLO at 52 % matches full training": TOST, 90 % interval of the ratio inside [1/1.2, 1.2]
+  equivalence: {a: activelo, b: full, budgets: [52], budget_b: 100}
+  equivalence_margin: 0.20

@@ -16,6 +16,8 @@ import pytest
 from activelo_dist.config import CompareConfig, Comparison, load_config
 from activelo_dist.errors import ActiveLOError
 from activelo_dist.pipeline.driver import RunState, save_state
+from activelo_dist.pipeline.protocol import round_eval_record, write_round_eval
+from activelo_dist.pipeline.strategies import get_strategy
 from activelo_dist.pipeline.results import read_run_folder, read_run_folders, tidy_rows
 from activelo_dist.pipeline.stats import analyse, group_table
 
@@ -61,12 +63,8 @@ def write_run(root, strategy, seed, per_round: dict[int, dict[str, float]], budg
         if layout == "today":
             (run_dir / f"eval_round{r:02d}").mkdir(parents=True, exist_ok=True)
             (run_dir / f"eval_round{r:02d}" / "evaluation.json").write_text(json.dumps(ev))
-        else:  # the per-round file: budget, round, strategy, seed and per-sequence rows
-            run_dir.mkdir(parents=True, exist_ok=True)
-            rows = [v for v in ev["sequences"].values()]
-            (run_dir / f"eval_r{r}.json").write_text(json.dumps(
-                {"round": r, "budget_pct": budgets[r], "strategy": strategy, "seed": seed, "sequences": rows,
-                 "groups": ev["groups"], "avg": ev["avg"]}))
+        else:  # the per-round file, as the driver writes it (budget, round, strategy, seed, rows)
+            write_round_eval(run_dir, round_eval_record(ev, get_strategy(strategy), seed, r, budgets[r], 6))
     save_state(st, run_dir / "state.json")
     return run_dir
 

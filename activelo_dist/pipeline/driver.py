@@ -531,6 +531,10 @@ def ensure_pool(cfg: Config) -> Path:
 
     path = cfg.catalog_path()
     if catalog_exists(path):  # one parquet file or a folder of shards
+        if cfg.data.synth_preset:  # a pool generated from an older preset version is refused, not reused
+            from activelo_dist.pipeline.synth_job import check_pool_current
+
+            check_pool_current(path, cfg.data.synth_preset)
         return path
     if not cfg.data.synth_preset:
         raise ConfigError(f"{path}: catalog not found and data.synth_preset is empty (nothing to generate)")

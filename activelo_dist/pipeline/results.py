@@ -77,8 +77,8 @@ def _row(rec: RunRecord, r: int, budget: int | None, model: str, group: str, seq
 def read_eval_file(path: Path) -> dict:
     """An evaluation file of either layout → ``{round?, budget_pct?, sequences: [row], groups, avg}``.
 
-    ``eval_r<round>.json``: ``sequences`` a list of rows (sequence_id, group, t_rel, …) beside
-    round, budget_pct, strategy, seed; ``evaluation.json`` / ``done.json`` (pipeline/evaluate.py):
+    ``eval_r<round>.json`` (``pipeline/protocol.round_eval_record``): ``rows`` a list of rows
+    (sequence_id, group, t_rel, …) beside round, budget_pct, strategy, seed; ``evaluation.json`` / ``done.json`` (pipeline/evaluate.py):
     ``sequences`` a dict id → row. ``groups`` / ``avg`` where the file has them."""
     try:
         obj = json.loads(Path(path).read_text())
@@ -86,11 +86,11 @@ def read_eval_file(path: Path) -> dict:
         raise DataError(f"{path}: not a readable evaluation JSON ({exc})") from None
     if not isinstance(obj, dict):
         raise DataError(f"{path}: expected a JSON object with 'sequences'")
-    seqs = obj.get("sequences") or []
+    seqs = obj.get("rows") if "rows" in obj else (obj.get("sequences") or [])
     if isinstance(seqs, dict):
         seqs = [{"sequence_id": k, **v} for k, v in seqs.items()]
     if not isinstance(seqs, list) or not all(isinstance(s, dict) and "sequence_id" in s for s in seqs):
-        raise DataError(f"{path}: 'sequences' must be a list of rows with sequence_id (or a dict id → row)")
+        raise DataError(f"{path}: 'rows' must be a list of rows with sequence_id ('sequences': or a dict id → row)")
     return {"round": obj.get("round"), "budget_pct": obj.get("budget_pct"), "sequences": seqs,
             "groups": obj.get("groups") or {}, "avg": obj.get("avg") or {}}
 

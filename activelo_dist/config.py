@@ -200,6 +200,9 @@ class ITSSConfig(Section):
     # Where features.parquet is cached: "" = beside the selection output; "root" = under
     # <storage.root>/features/<catalog+params hash>/.
     features_cache: Literal["", "root"] = ""
+    # Trajectory of the features (Eq. 1-5, 9): "auto" ground truth where it exists, else the estimate
+    # of `activelo data trajectories`; "gt" / "estimated" only that one (a sequence without it is excluded).
+    trajectory_source: Literal["auto", "gt", "estimated"] = "auto"
 
 
 class AISConfig(Section):

@@ -96,6 +96,8 @@ DEFECTS = {
     "bad_nonmono": (_non_monotonic, r"times\.txt: timestamps not strictly increasing at line 4", N),
     "bad_timescount": (_times_count, r"times\.txt: 7 timestamps for 5 poses", N),
     "bad_short": (None, r"1 pose\(s\); a sequence needs at least two frames", 1),
+    # a test sequence needs its poses (a pool sequence does not: test_validate_poseless_pool)
+    # a test sequence needs its poses (a pool sequence does not)
     "bad_noposes": (_no_pose_file, r"bad_noposes\.txt: pose file missing", N),
     "bad_novelodyne": (_no_velodyne, r"velodyne: velodyne folder missing", N),
 }
@@ -113,7 +115,7 @@ def pool(tmp_path):
         if defect is not None:
             defect(tmp_path, sid)
         rows.append({"sequence_id": sid, "root": str(tmp_path), "n_frames": n, "n_scans": n, "length_m": float(n - 1),
-                     "scene": f"s{i}"})
+                     "scene": f"s{i}", "split": "test" if sid == "bad_noposes" else "pool"})
     pts = np.fromfile(_scan(tmp_path, "good_somenan", 2), dtype=np.float32).reshape(-1, 4)
     pts[:7, :3] = np.nan
     pts[7, 0] = np.inf

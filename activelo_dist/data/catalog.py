@@ -4,6 +4,14 @@ Columns (the data contract; docs/synth.md "On disk" lists the extra ones of synt
 sequence_id, root, domain, weather, snow_rate, n_dynamic, n_frames, n_scans, length_m, split
 (pool|test), group. Extra columns are allowed and kept.
 
+Optional column ``pose_source`` (``data catalog`` and ``data import`` write it): where the
+sequence's trajectory comes from: ``gt`` (``poses/<id>.txt``, ground truth), ``topic`` (a pose
+topic of the bag, written to ``poses/<id>.txt`` by ``data import``), ``estimated:<method>``
+(``poses_est/<method>/<id>.txt``, ``data trajectories``) or ``none``. A catalog without the column
+reads as all ``gt``. ``length_m`` is the length of that trajectory, and null where there is none
+(``pose_source == none``): a null length counts as 0 in sums and summaries, and a metres budget
+or ITSS needs a trajectory first.
+
 A catalog is either one parquet file or a folder of parquet shards (``part-00000.parquet``, …,
 one per shard as a cluster job writes them); ``read_catalog`` accepts both and every command
 goes through it. Shards are read in file-name order, so row order is reproducible.
@@ -11,10 +19,12 @@ goes through it. Shards are read in file-name order, so row order is reproducibl
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -42,6 +52,22 @@ CATALOG_SCHEMA = pa.schema(
 REQUIRED = [f.name for f in CATALOG_SCHEMA]
 DEFAULTS = {"domain": "general", "weather": "clear", "snow_rate": 0.0, "n_dynamic": 0, "split": "pool", "group": ""}
 SPLITS = ("pool", "test")
+NULLABLE = {"length_m"}  # null: no trajectory (pose_source == none)
+POSE_SOURCES = ("gt", "topic", "none")  # and "estimated:<method>"
+
+
+def check_pose_source(value: str, source: str = "catalog") -> str:
+    v = str(value)
+    if v in POSE_SOURCES or (v.startswith("estimated:") and len(v) > len("estimated:")):
+        return v
+    raise DataError(f"{source}: pose_source {v!r} is not one of gt, topic, estimated:<method>, none")
+
+
+def pose_sources(table: pa.Table) -> list[str]:
+    """The ``pose_source`` of each row (``gt`` for a catalog without the column)."""
+    if "pose_source" not in table.column_names:
+        return ["gt"] * table.num_rows
+    return [str(v) for v in table.column("pose_source").to_pylist()]
 
 
 def _check_unique(ids: pa.ChunkedArray, source: str) -> None:
@@ -64,13 +90,16 @@ def validate_catalog(table: pa.Table, source: str = "catalog") -> pa.Table:
             cols[field.name] = col.cast(field.type)
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
             raise DataError(f"{source}: column '{field.name}' must be {field.type}, found {col.type} ({exc})") from None
-        if cols[field.name].null_count:
+        if cols[field.name].null_count and field.name not in NULLABLE:
             raise DataError(f"{source}: column '{field.name}' has {cols[field.name].null_count} null values")
     extra = [c for c in table.column_names if c not in cols]
     out = pa.table({**cols, **{c: table.column(c) for c in extra}})
     for sid in out.column("sequence_id").to_pylist():  # ids become cache and output folder names
         check_sequence_id(sid, source)
     _check_unique(out.column("sequence_id"), source)
+    if "pose_source" in out.column_names:
+        for v in pc.unique(out.column("pose_source")).to_pylist():
+            check_pose_source(v, source)
     bad_split = sorted(set(pc.unique(out.column("split")).to_pylist()) - set(SPLITS))
     if bad_split:
         raise DataError(f"{source}: unknown split values {bad_split}; expected one of {list(SPLITS)}")
@@ -230,19 +259,48 @@ class Catalog:
 
 
 def sequence_row_from_disk(root: str | Path, sequence_id: str, point_columns: int = 4, **meta) -> dict:
-    """A catalog row computed from the files: pose and scan counts and trajectory length."""
+    """A catalog row computed from the files: frame and scan counts, where the trajectory comes
+    from (``pose_source``) and its length (None without one).
+
+    ``pose_source``: ``gt`` with ``poses/<id>.txt`` (``topic`` where ``data import`` wrote it from a
+    pose topic, per its ``import.json``), else ``estimated:<method>`` with an estimate, else ``none``.
+    """
     seq = KittiSequence(root, sequence_id, point_columns)
     _ = seq.Tr  # missing/bad calib fails here, naming the file
-    seq.check_scans_have_poses()
+    length: float | None = None
+    if seq.has_poses:
+        seq.check_scans_have_poses()
+        length = seq.trajectory_length_m()
+        source = _import_meta(seq).get("pose_source", "gt")
+    elif seq.estimate_methods():
+        T, source = seq.trajectory("estimated")
+        p = T[:, :3, 3]
+        length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+    else:
+        source = "none"
     row = {
         "sequence_id": str(sequence_id),
         "root": str(Path(root).resolve()),
-        "n_frames": int(seq.n_poses),
+        "n_frames": int(seq.n_frames),
         "n_scans": int(seq.n_scans),
-        "length_m": seq.trajectory_length_m(),
+        "length_m": length,
+        "pose_source": source,
     }
     row.update(meta)
     return row
+
+
+IMPORT_META = "import.json"  # written by ``data import`` into each sequence folder, last (completion marker)
+
+
+def _import_meta(seq: KittiSequence) -> dict:
+    path = seq.seq_dir / IMPORT_META
+    if not path.is_file():
+        return {}
+    try:
+        return dict(json.loads(path.read_text()))
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: unreadable import record ({exc})") from None
 
 
 def build_catalog(
@@ -254,7 +312,8 @@ def build_catalog(
     point_columns: int = 4,
     sequence_ids: list[str] | None = None,
 ) -> pa.Table:
-    """Catalog an existing KITTI-layout root (every ``sequences/<id>`` that has ``poses/<id>.txt``)."""
+    """Catalog an existing KITTI-layout root: every ``sequences/<id>``, with or without
+    ``poses/<id>.txt`` (``pose_source`` says which; ``sequence_row_from_disk``)."""
     root = Path(kitti_root)
     seq_root = root / "sequences"
     if not seq_root.is_dir():
@@ -265,9 +324,6 @@ def build_catalog(
     parts: list[pa.Table] = []
     rows: list[dict] = []
     for sid in ids:
-        if not (root / "poses" / f"{sid}.txt").is_file():
-            logger.warning("%s: no poses/%s.txt; sequence %s left out of the catalog", root, sid, sid)
-            continue
         rows.append(
             sequence_row_from_disk(
                 root, sid, point_columns, split=split, domain=domain, weather=weather, group=group, snow_rate=0.0
@@ -279,7 +335,7 @@ def build_catalog(
     if rows:
         parts.append(make_catalog(rows))
     if not parts:
-        raise DataError(f"{root}: no sequence with both sequences/<id>/ and poses/<id>.txt")
+        raise DataError(f"{root}: no sequence folder under sequences/")
     return validate_catalog(pa.concat_tables(parts), str(root)) if len(parts) > 1 else parts[0]
 
 
@@ -304,7 +360,7 @@ def summarize_catalog(table: pa.Table, max_sequences: int = SUMMARY_MAX_SEQUENCE
         lo, hi = r["snow_rate_min"], r["snow_rate_max"]
         lines.append(
             f"{r['split']:<6} {r['group'] or '-':<10} {r['weather']:<8} {r['sequence_id_count']:>5} "
-            f"{r['n_frames_sum']:>8} {r['n_scans_sum']:>7} {r['length_m_sum'] / 1000:>8.2f} "
+            f"{r['n_frames_sum']:>8} {r['n_scans_sum']:>7} {(r['length_m_sum'] or 0.0) / 1000:>8.2f} "
             f"{(f'{lo:.1f}-{hi:.1f}' if hi > 0 else '-'):>10}"
         )
     lines.append("")
@@ -315,7 +371,8 @@ def summarize_catalog(table: pa.Table, max_sequences: int = SUMMARY_MAX_SEQUENCE
     for r in shown.to_pylist():
         lines.append(
             f"{r['sequence_id']:<14} {r['split']:<5} {r['group'] or '-':<9} {r['domain']:<8} "
-            f"{r['weather']:<7} {r['n_frames']:>6} {r['n_scans']:>6} {r['length_m']:>9.1f}"
+            f"{r['weather']:<7} {r['n_frames']:>6} {r['n_scans']:>6} "
+            + (f"{r['length_m']:>9.1f}" if r["length_m"] is not None else f"{'-':>9}")
         )
     if n > max_sequences:
         lines.append(f"… {n - max_sequences} more sequences (not listed)")

@@ -48,6 +48,9 @@ class FeatureParams:
     frame_stride: int = 1  # scan pairs (f, f + stride) on the chain f0, f0 + stride, …
     max_scan_pairs: int = 0  # 0 = every pair of the chain; else that many, evenly spread
     point_columns: int = 4
+    # where the trajectory comes from: "auto" ground truth where it exists, else an estimate
+    # (poses_est/<method>/); "gt" only the pose file; "estimated" only an estimate
+    trajectory_source: str = "auto"
 
     def trajectory(self) -> TrajectoryParams:
         return TrajectoryParams(
@@ -63,7 +66,10 @@ class FeatureParams:
         return asdict(self)
 
     def hash(self) -> str:
-        return params_hash(self.as_dict())
+        d = self.as_dict()
+        if d["trajectory_source"] == "auto":  # the one behaviour before the key existed: same caches
+            del d["trajectory_source"]
+        return params_hash(d)
 
     @classmethod
     def from_any(cls, params: FeatureParams | dict | None) -> FeatureParams:
@@ -91,10 +97,11 @@ def feature_params_from_config(itss_cfg: ITSSConfig, data_cfg: DataConfig) -> Fe
         frame_stride=itss_cfg.frame_stride,
         max_scan_pairs=itss_cfg.max_scan_pairs,
         point_columns=data_cfg.point_columns,
+        trajectory_source=itss_cfg.trajectory_source,
     )
 
 
-def sequence_outliers(seq: KittiSequence, params: FeatureParams) -> dict:
+def sequence_outliers(seq: KittiSequence, params: FeatureParams, T_world_lidar: np.ndarray | None = None) -> dict:
     """s_o of a sequence (Eq. 6-7) over its planned scan pairs, streaming.
 
     Returns ``{"s_o", "n_outliers", "n_points", "n_scan_pairs", "outlier_seconds"}``; ``s_o`` is
@@ -102,7 +109,8 @@ def sequence_outliers(seq: KittiSequence, params: FeatureParams) -> dict:
     """
     t0 = time.perf_counter()
     plan = scan_pair_plan(seq.scan_frames, params.frame_stride, params.max_scan_pairs)
-    T_world_lidar = seq.poses  # [N, 4, 4]
+    if T_world_lidar is None:
+        T_world_lidar = seq.poses  # [N, 4, 4]
     n_out_total = 0
     n_pts_total = 0
     prev_frame: int | None = None
@@ -110,9 +118,7 @@ def sequence_outliers(seq: KittiSequence, params: FeatureParams) -> dict:
     for f_i, f_j in plan:
         for f in (f_i, f_j):
             if f >= len(T_world_lidar):
-                raise DataError(
-                    f"{seq.scan_path(f)}: frame {f} has no pose ({seq.poses_path} has {len(T_world_lidar)} poses)"
-                )
+                raise DataError(f"{seq.scan_path(f)}: frame {f} has no pose (the trajectory has {len(T_world_lidar)} poses)")
         # keep only the previous scan: reuse it when this pair starts where the last one ended
         Q_i = prev_scan if prev_scan is not None and prev_frame == f_i else seq.load_scan(f_i)[:, :3]
         Q_j = seq.load_scan(f_j)[:, :3]
@@ -134,19 +140,22 @@ def sequence_outliers(seq: KittiSequence, params: FeatureParams) -> dict:
 def sequence_features(root, sequence_id: str, params: FeatureParams | dict | None = None) -> dict:
     """Every per-sequence ITSS quantity of ``root/sequences/<sequence_id>`` as one flat row.
 
-    Trajectory features come from all ground-truth poses (LiDAR frame); s_o from the scans
-    present. Pool-level scores (F_Var, F_Impor) are added later over the whole pool.
+    Trajectory features come from all poses (LiDAR frame) of the trajectory ``params.trajectory_source``
+    picks (``KittiSequence.trajectory``: ground truth, else an estimate); s_o from the scans present.
+    ``trajectory_source`` of the row says which ("gt" or "estimated:<method>"). Pool-level scores
+    (F_Var, F_Impor) are added later over the whole pool.
     """
     p = FeatureParams.from_any(params)
     seq = KittiSequence(root, str(sequence_id), p.point_columns)
-    T_world_lidar = seq.poses
+    T_world_lidar, source = seq.trajectory(p.trajectory_source)
     if len(T_world_lidar) < 2:
-        raise DataError(f"{seq.poses_path}: sequence {sequence_id} has {len(T_world_lidar)} pose(s); ITSS needs at least 2")
+        raise DataError(f"{seq.poses_path}: sequence {sequence_id} has {len(T_world_lidar)} pose(s) ({source}); "
+                        "ITSS needs at least 2")
     t0 = time.perf_counter()
     traj = trajectory_features(T_world_lidar[:, :3, 3], p.trajectory())
     t_traj = time.perf_counter() - t0
-    out = sequence_outliers(seq, p)
-    row = {"sequence_id": str(sequence_id), **traj.as_row(), **out, "trajectory_seconds": t_traj,
+    out = sequence_outliers(seq, p, T_world_lidar)
+    row = {"sequence_id": str(sequence_id), "trajectory_source": source, **traj.as_row(), **out, "trajectory_seconds": t_traj,
            "params_hash": p.hash(), **{f"param_{k}": v for k, v in p.as_dict().items()}}
     logger.debug("%s: %d nodes, s_o=%.4f over %d pairs", sequence_id, row["n_nodes"], row["s_o"], row["n_scan_pairs"])
     return row

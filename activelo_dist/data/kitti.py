@@ -6,7 +6,11 @@ Layout (real KITTI drops in)::
     <root>/sequences/<id>/calib.txt             P0..P3 and ``Tr`` (velodyne -> camera-0)
     <root>/sequences/<id>/times.txt             one timestamp (s) per frame
     <root>/poses/<id>.txt                       3x4 row-major camera-0 poses, one line per frame
+    <root>/poses_est/<method>/<id>.txt          an estimated trajectory (``activelo data trajectories``),
+                                                same format, one line per frame; never ground truth
 
+A sequence may have no pose file at all (an unlabelled pool sequence): scans, times and calib are
+read as usual, ``has_poses`` is False and ``poses`` raises DataError naming the missing file.
 Poses in memory are ``T_world_lidar [N, 4, 4] float64`` with ``T_lidar = inv(Tr) @ T_cam @ Tr``.
 Scans are matched to poses by frame number (file name); a pose file may cover more frames than
 there are scans. Scans are read lazily, one at a time.
@@ -37,6 +41,9 @@ _LOOSE_SCAN_RE = re.compile(r"^(\d+)\.bin$")
 # (3e38 coordinates, 1e300 pose entries) overflow later stages, so they are rejected here.
 MAX_POINT_COORD_M = 1.0e5
 MAX_POSE_VALUE = 1.0e8
+# Estimated trajectories live beside the ground truth, never in poses/ (``KittiSequence.trajectory``).
+ESTIMATES_DIR = "poses_est"
+TRAJECTORY_SOURCES = ("auto", "gt", "estimated")
 # Sequence ids become folder and file names: no separators, no "..", printable, at most 128 characters.
 _SEQUENCE_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}$")
 
@@ -283,12 +290,61 @@ class KittiSequence:
     def times(self) -> np.ndarray:  # [N]
         if not self.times_path.is_file():
             logger.warning("%s: no times.txt; assuming 10 Hz", self.seq_dir)
-            return np.arange(self.n_poses) / 10.0
+            return np.arange(self.n_frames) / 10.0
         return load_times(self.times_path)
 
     @property
     def n_poses(self) -> int:
         return len(self.poses_cam)
+
+    @property
+    def has_poses(self) -> bool:
+        """Whether ``poses/<id>.txt`` exists (ground truth, or a pose topic an import wrote there)."""
+        return self.poses_path.is_file()
+
+    @property
+    def n_frames(self) -> int:
+        """Frames of the sequence: the poses where there are poses, else times.txt lines, else the
+        last scan frame + 1."""
+        if self.has_poses:
+            return self.n_poses
+        if self.times_path.is_file():
+            return len(load_times(self.times_path))
+        return int(self.scan_frames[-1]) + 1 if self.n_scans else 0
+
+    def estimate_path(self, method: str) -> Path:
+        """``poses_est/<method>/<id>.txt``: where ``activelo data trajectories`` writes an estimate."""
+        return self.root / ESTIMATES_DIR / method / f"{self.sequence_id}.txt"
+
+    def estimate_methods(self) -> list[str]:
+        """Methods with an estimated trajectory of this sequence, sorted by name."""
+        base = self.root / ESTIMATES_DIR
+        if not base.is_dir():
+            return []
+        return sorted(p.name for p in base.iterdir() if (p / f"{self.sequence_id}.txt").is_file())
+
+    def trajectory(self, source: str = "auto", method: str = "") -> tuple[np.ndarray, str]:
+        """``(T_world_lidar [N, 4, 4], label)`` for trajectory features.
+
+        ``source``: "gt" the pose file; "estimated" an estimate (``method``, or the only/first by
+        name); "auto" the pose file where it exists, else an estimate. ``label`` is "gt" or
+        "estimated:<method>". DataError naming the missing file(s) when there is none.
+        """
+        if source not in TRAJECTORY_SOURCES:
+            raise DataError(f"trajectory source {source!r}: expected one of {list(TRAJECTORY_SOURCES)}")
+        if source in ("auto", "gt") and self.has_poses:
+            return self.poses, "gt"
+        if source == "gt":
+            _ = self.poses_cam  # raises, naming the pose file
+        methods = [method] if method else self.estimate_methods()
+        for m in methods:
+            path = self.estimate_path(m)
+            if path.is_file():
+                return cam_to_lidar(load_poses_file(path), self.Tr), f"estimated:{m}"
+        where = self.estimate_path(method or "<method>")
+        gt = f"{self.poses_path} nor " if source == "auto" else ""
+        raise DataError(f"sequence {self.sequence_id}: no trajectory: neither {gt}{where} exists "
+                        "(estimate one with 'activelo data trajectories CATALOG --method kiss-icp')")
 
     @cached_property
     def scan_frames(self) -> np.ndarray:  # [M] sorted frame numbers with a NNNNNN.bin
@@ -324,6 +380,7 @@ class KittiSequence:
         return len(self.scan_frames)
 
     def check_scans_have_poses(self) -> None:
+        """DataError for a scan past the pose file (and for a missing pose file: ``n_poses`` raises)."""
         if self.n_scans and self.scan_frames[-1] >= self.n_poses:
             bad = self.scan_frames[self.scan_frames >= self.n_poses]
             raise DataError(
@@ -335,8 +392,9 @@ class KittiSequence:
         return self.velodyne_dir / f"{int(frame):06d}.bin"
 
     def load_scan(self, frame: int) -> np.ndarray:
-        """``[M, point_columns] float32`` finite points of one frame."""
-        if frame >= self.n_poses:
+        """``[M, point_columns] float32`` finite points of one frame (a frame past the pose file
+        is an error where there is a pose file; a sequence without one reads any scan)."""
+        if self.has_poses and frame >= self.n_poses:
             raise DataError(f"{self.scan_path(frame)}: frame {frame} has no pose ({self.poses_path} has {self.n_poses} poses)")
         return read_scan(self.scan_path(frame), self.point_columns)
 
@@ -367,10 +425,12 @@ def sequence_fingerprint(root: str | Path, sequence_id: str) -> str:
     sid = check_sequence_id(sequence_id, str(root))
     h = hashlib.sha1()
     seq_dir = root / "sequences" / sid
-    for p in (root / "poses" / f"{sid}.txt", seq_dir / "calib.txt", seq_dir / "times.txt"):
+    est = sorted((root / ESTIMATES_DIR).glob(f"*/{sid}.txt")) if (root / ESTIMATES_DIR).is_dir() else []
+    for p in (root / "poses" / f"{sid}.txt", seq_dir / "calib.txt", seq_dir / "times.txt", *est):
         try:
             st = p.stat()
-            h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+            name = p.name if p.parent.parent != root / ESTIMATES_DIR else f"{p.parent.name}/{p.name}"
+            h.update(f"{name}:{st.st_size}:{st.st_mtime_ns};".encode())
         except OSError:
             h.update(f"{p.name}:-;".encode())
     try:

@@ -16,6 +16,11 @@ What is a problem (the sequence is quarantined):
   catalog counts that disagree with the files.
 What is only a note (logged, the sequence stays): a scan with some NaN/inf points (the reader
 drops them), a missing times.txt (the reader assumes 10 Hz).
+
+Poses are needed only where they are used: a missing pose file is a problem with
+``need_poses=True`` (the test split, which evaluation compares against) and fine otherwise (a pool
+sequence: AIS and training read no pose; ITSS takes an estimate from ``data trajectories`` and
+says so where there is none). Over a catalog, ``need_poses`` is ``split == "test"``.
 """
 
 from __future__ import annotations
@@ -110,8 +115,12 @@ def check_sequence(
     point_columns: int = 4,
     check_scans: ScanCheck = "all",
     sample_size: int = 8,
+    need_poses: bool = True,
 ) -> SequenceReport:
-    """Every check of one sequence: problems (quarantine it) and notes (keep it, but say so)."""
+    """Every check of one sequence: problems (quarantine it) and notes (keep it, but say so).
+
+    ``need_poses=False``: a sequence without ``poses/<id>.txt`` is fine (its times are then checked
+    against the scans); a pose file that exists is checked either way."""
     if check_scans not in SCAN_CHECKS:
         raise ValueError(f"check_scans must be one of {SCAN_CHECKS}, got {check_scans!r}")
     root = Path(root)
@@ -125,7 +134,9 @@ def check_sequence(
     # poses: present, 12 numbers per line, finite
     n_poses: int | None = None
     if not seq.poses_path.is_file():
-        rep.problems.append(f"{seq.poses_path}: pose file missing for sequence {sequence_id}")
+        if need_poses:
+            rep.problems.append(f"{seq.poses_path}: pose file missing for sequence {sequence_id} "
+                                "(a test sequence needs ground-truth poses)")
     else:
         try:
             n_poses = rep.n_poses = len(load_poses_file(seq.poses_path))
@@ -142,6 +153,7 @@ def check_sequence(
             rep.problems.append(str(exc))
 
     # times: strictly increasing, one per pose
+    t = None
     if not seq.times_path.is_file():
         rep.notes.append(f"{seq.times_path}: no times.txt (the reader assumes 10 Hz)")
     else:
@@ -178,6 +190,9 @@ def check_sequence(
                 f"{seq.scan_path(int(bad[0]))}: frame {int(bad[0])} has no pose "
                 f"({seq.poses_path} has {n_poses} poses, frames 0..{n_poses - 1}; {len(bad)} scan(s) without a pose)"
             )
+        if n_poses is None and t is not None and len(frames) and frames[-1] >= len(t):
+            rep.problems.append(f"{seq.scan_path(int(frames[-1]))}: frame {int(frames[-1])} has no timestamp "
+                                f"({seq.times_path} has {len(t)} lines)")
         if len(frames) < 2:
             rep.problems.append(
                 f"{seq.velodyne_dir}: {len(frames)} scan(s); a sequence needs at least two frames for a frame pair"
@@ -241,10 +256,11 @@ def quarantine(
     roots = catalog.column("root").to_pylist()
     n_frames = catalog.column("n_frames").to_pylist()
     n_scans = catalog.column("n_scans").to_pylist()
+    splits = catalog.column("split").to_pylist()
     keep = np.ones(len(ids), dtype=bool)
     report: list[dict] = []
     for i, (sid, root) in enumerate(zip(ids, roots, strict=True)):
-        rep = check_sequence(root, sid, point_columns, check_scans, sample_size)
+        rep = check_sequence(root, sid, point_columns, check_scans, sample_size, need_poses=splits[i] == "test")
         rep.problems.extend(_catalog_mismatch(rep, n_frames[i], n_scans[i]))
         if rep.ok:
             continue
@@ -300,9 +316,10 @@ def validate_catalog_sequences(
     roots = catalog.column("root").to_pylist()
     n_frames = catalog.column("n_frames").to_pylist()
     n_scans = catalog.column("n_scans").to_pylist()
+    splits = catalog.column("split").to_pylist()
     rows = []
     for i, (sid, root) in enumerate(zip(ids, roots, strict=True)):
-        rep = check_sequence(root, sid, point_columns, check_scans, sample_size)
+        rep = check_sequence(root, sid, point_columns, check_scans, sample_size, need_poses=splits[i] == "test")
         rep.problems.extend(_catalog_mismatch(rep, n_frames[i], n_scans[i]))
         problems = list(rep.problems) + (list(rep.notes) if strict else [])
         rows.append({"sequence_id": sid, "root": str(root), "ok": not problems, "problems": problems,

@@ -58,6 +58,7 @@ FEATURES_SCHEMA = pa.schema(
         ("sequence_id", pa.string()),
         ("root", pa.string()),
         ("error", pa.string()),  # "" when fine; else why the sequence was quarantined
+        ("trajectory_source", pa.string()),  # "gt" or "estimated:<method>" ("" where it failed)
         ("n_frames", pa.int64()),
         ("n_nodes", pa.int64()),
         ("n_inner_nodes", pa.int64()),
@@ -88,7 +89,8 @@ FEATURES_SCHEMA = pa.schema(
 def _error_row(row_index: int, sequence_id: str, root: str, message: str, params: FeatureParams) -> dict:
     nan = float("nan")
     out: dict[str, Any] = {f.name: None for f in FEATURES_SCHEMA}
-    out.update(row_index=row_index, sequence_id=sequence_id, root=root, error=message, node_frames=[], theta=[],
+    out.update(row_index=row_index, sequence_id=sequence_id, root=root, error=message, trajectory_source="",
+               node_frames=[], theta=[],
                edge_length=[], edge_speed=[], params_hash=params.hash(),
                **{f"param_{k}": v for k, v in params.as_dict().items()})
     for name in ("theta_mean", "theta_std", "l_mean", "l_std", "v_mean", "v_std", "turn_speed_sum", "length_m", "s_o"):
@@ -157,7 +159,7 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
 
 # Columns the driver needs of the features table (quarantine, Eq. 8-10 scores, intervals, budgets,
 # the result): everything else (the per-node lists above all) stays in the file.
-DRIVER_COLUMNS = ["row_index", "sequence_id", "error", "n_frames", "theta_std", "l_std", "v_mean", "v_std",
+DRIVER_COLUMNS = ["row_index", "sequence_id", "error", "trajectory_source", "n_frames", "theta_std", "l_std", "v_mean", "v_std",
                   "turn_speed_sum", "length_m", "s_o", "param_frame_stride"]
 
 

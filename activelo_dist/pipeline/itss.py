@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import MISSING, asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -313,6 +313,9 @@ class ItssResult:
     sequences: list[dict]  # per selected sequence: score, F_var, F_impor, s_o, v_mean, cells
     seconds: float = 0.0
     mlflow_run_id: str | None = None
+    # usable pool sequences per trajectory source ("gt", "estimated:<method>"); the selected ones
+    # carry theirs in ``sequences``
+    trajectory_sources: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -335,6 +338,8 @@ def _result(cfg: Config, sc: _Scored, res, u: int, params: FeatureParams, featur
     """The selection (``activelo itss``'s output and what the driver reads)."""
     it, table, score = cfg.itss, sc.table, sc.score
     ids = table.column("sequence_id").to_pylist()
+    sources = (table.column("trajectory_source").to_pylist() if "trajectory_source" in table.column_names
+               else ["gt"] * len(ids))
     return ItssResult(
         selected=[ids[i] for i in res.selected],
         objective=res.objective,
@@ -364,9 +369,10 @@ def _result(cfg: Config, sc: _Scored, res, u: int, params: FeatureParams, featur
             {"sequence_id": ids[i], "score": float(score[i]), "F_var": float(_col(table, "F_var")[i]),
              "F_impor": float(_col(table, "F_impor")[i]), "s_o": float(_col(table, "s_o")[i]),
              "v_mean": float(_col(table, "v_mean")[i]), "so_interval": int(sc.so_cell[i]),
-             "v_interval": int(sc.v_cell[i])}
+             "v_interval": int(sc.v_cell[i]), "trajectory_source": sources[i]}
             for i in res.selected
         ],
+        trajectory_sources={k: sources.count(k) for k in sorted(set(sources))},
     )
 
 

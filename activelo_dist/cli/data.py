@@ -1,10 +1,12 @@
-"""`activelo data catalog|inspect`."""
+"""`activelo data catalog|validate|inspect|import|trajectories`."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import typer
+
+from activelo_dist.cli.common import ConfigOpt, SetOpt, load
 
 
 def _validate(table, source: str, point_columns: int, scans: str, strict: bool, report: Path | None) -> None:
@@ -95,3 +97,42 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         from activelo_dist.data.catalog import read_catalog, summarize_catalog
 
         typer.echo(summarize_catalog(read_catalog(catalog)))
+
+    @data_app.command("import")
+    def import_cmd(
+        sources: list[Path] = typer.Argument(..., help="ROS 1 .bag files, ROS 2 bag folders (sqlite3 or MCAP), "
+                                             ".mcap files, folders of .pcd / .ply / KITTI .bin scans."),
+        out: Path = typer.Option(..., "--out", "-o", help="KITTI-layout root to write (sequences/, poses/, "
+                                 "catalog.parquet); re-runs skip sources already imported."),
+        topic: str = typer.Option("", "--topic", help="PointCloud2 topic (default: the bag's only one)."),
+        pose_topic: str = typer.Option("", "--pose-topic", help="nav_msgs/Odometry, PoseStamped or TransformStamped "
+                                       "topic imported as the poses (pose_source = topic)."),
+        segment_s: float = typer.Option(0.0, "--segment-s", help="Cut a drive into sequences of this many seconds."),
+        segment_frames: int = typer.Option(0, "--segment-frames", help="Cut a drive into sequences of this many scans."),
+        split: str = typer.Option("pool", "--split", help="Split recorded in the catalog: pool or test."),
+        domain: str = typer.Option("general", "--domain", help="Domain recorded in the catalog (general, snowy, …)."),
+        weather: str = typer.Option("clear", "--weather", help="Weather recorded in the catalog."),
+        rate_hz: float = typer.Option(10.0, "--rate-hz", help="Scan rate of folders without times.txt or stamped names."),
+        no_ray: bool = typer.Option(False, "--no-ray", help="Import in this process, without Ray."),
+        config: list[Path] = ConfigOpt,
+        overrides: list[str] = SetOpt,
+    ) -> None:
+        """Import recorded drives into the KITTI layout, one Ray task per source; one line per source."""
+        from activelo_dist.data.catalog import read_catalog, summarize_catalog
+        from activelo_dist.data.importer import ImportOptions
+        from activelo_dist.errors import DataError
+        from activelo_dist.pipeline.import_job import import_drives
+
+        cfg = load(config, overrides)
+        opts = ImportOptions(topic=topic, pose_topic=pose_topic, segment_s=segment_s, segment_frames=segment_frames,
+                             split=split, domain=domain, weather=weather, rate_hz=rate_hz)
+        summaries, catalog = import_drives([str(s) for s in sources], out, opts, use_ray=not no_ray, ray_cfg=cfg.ray,
+                                           on_summary=lambda s: typer.echo(s.line()))
+        if catalog is not None:
+            typer.echo(summarize_catalog(read_catalog(catalog)))
+            typer.echo(f"wrote {catalog}")
+        failed = [s for s in summaries if s.status == "failed"]
+        if failed:
+            raise DataError(f"{len(failed)} of {len(summaries)} source(s) failed (lines above); "
+                            "complete sequences were kept, a re-run imports the rest")
+

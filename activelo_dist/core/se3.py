@@ -140,3 +140,49 @@ def project_to_so3(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return U @ D @ Vt
+
+
+def _se3_V(w: np.ndarray) -> np.ndarray:
+    """The left Jacobian ``V`` of SO(3) (``t = V rho`` in ``se3_exp``). ``[..., 3] -> [..., 3, 3]``."""
+    theta = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = skew(w)
+    small = theta < 1e-8
+    th = np.where(small, 1.0, theta)
+    B = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(th)) / th**2)
+    C = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (th - np.sin(th)) / th**3)
+    return np.eye(3) + B * K + C * (K @ K)
+
+
+def se3_log(T: np.ndarray) -> np.ndarray:
+    """Twist ``(rho, w) [..., 6]`` of a rigid transform (rotation angle < π). Inverse of ``se3_exp``."""
+    T = np.asarray(T, dtype=np.float64)
+    w = so3_log(T[..., :3, :3])
+    rho = np.linalg.solve(_se3_V(w), T[..., :3, 3][..., None])[..., 0]
+    return np.concatenate([rho, w], axis=-1)
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """Rigid transform of a twist ``(rho, w) [..., 6] -> [..., 4, 4]``."""
+    xi = np.asarray(xi, dtype=np.float64)
+    rho, w = xi[..., :3], xi[..., 3:]
+    return make_se3(so3_exp(w), np.einsum("...ij,...j->...i", _se3_V(w), rho))
+
+
+def interpolate_poses(t: np.ndarray, T: np.ndarray, t_query: np.ndarray) -> np.ndarray:
+    """Poses at ``t_query [M]`` on the SE(3) geodesic between the two poses of ``T [N, 4, 4]`` (at
+    strictly increasing times ``t [N]``) that bracket each query: ``T_a exp(a log(T_a^-1 T_b))``.
+    Queries outside ``[t[0], t[-1]]`` are a ValueError (no extrapolation). ``-> [M, 4, 4]``."""
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(t_query, dtype=np.float64)
+    T = np.asarray(T, dtype=np.float64)
+    if len(t) < 1 or np.any(np.diff(t) <= 0):
+        raise ValueError("interpolate_poses: pose times must be strictly increasing")
+    if len(q) and (q.min() < t[0] or q.max() > t[-1]):
+        raise ValueError(f"interpolate_poses: query times [{q.min()}, {q.max()}] outside the poses' [{t[0]}, {t[-1]}]")
+    if len(t) == 1:
+        return np.repeat(T[:1], len(q), axis=0)
+    b = np.clip(np.searchsorted(t, q, side="right"), 1, len(t) - 1)
+    a = b - 1
+    alpha = ((q - t[a]) / (t[b] - t[a]))[:, None]
+    T_a_b = se3_inverse(T[a]) @ T[b]
+    return T[a] @ se3_exp(alpha * se3_log(T_a_b))

@@ -136,3 +136,34 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
             raise DataError(f"{len(failed)} of {len(summaries)} source(s) failed (lines above); "
                             "complete sequences were kept, a re-run imports the rest")
 
+    @data_app.command("trajectories")
+    def trajectories_cmd(
+        catalog: Path = typer.Argument(..., help="catalog.parquet (e.g. the one `data import` wrote)"),
+        method: str = typer.Option("kiss-icp", "--method", "-m", help="kiss-icp or net."),
+        checkpoint: Path = typer.Option(None, "--checkpoint", help="Checkpoint of the net (--method net)."),
+        out: Path = typer.Option(None, "--out", "-o", help="Write the updated catalog here (default: in place)."),
+        all_sequences: bool = typer.Option(False, "--all", help="Also sequences with ground truth (kept; the estimate "
+                                           "goes beside it)."),
+        no_ray: bool = typer.Option(False, "--no-ray", help="Estimate in this process, without Ray."),
+        config: list[Path] = ConfigOpt,
+        overrides: list[str] = SetOpt,
+    ) -> None:
+        """Estimate the trajectory of each sequence without poses (poses_est/<method>/<id>.txt, one Ray task each)."""
+        from activelo_dist.errors import DataError
+        from activelo_dist.pipeline.trajectories_job import estimate_trajectories
+
+        cfg = load(config, overrides)
+
+        def line(r: dict) -> None:
+            typer.echo(f"FAILED {r['error']}" if r["error"] else
+                       f"{r['sequence_id']}: {r['n_frames']} frames, {r['length_m']:.1f} m, {r['seconds']:.1f} s -> {r['path']}")
+
+        res = estimate_trajectories(cfg, catalog, method, checkpoint, out_catalog=out, all_sequences=all_sequences,
+                                    use_ray=not no_ray, on_result=line)
+        fps = res["frames_per_s_per_actor"]
+        typer.echo(f"{res['n_estimated']} trajectories estimated ({method}), {res['n_failed']} failed, "
+                   f"{res['n_skipped']} with poses already; {res['frames']} frames in {res['wall_seconds']:.1f} s"
+                   + (f" ({fps:.1f} frames/s per actor)" if fps else "") + f"; catalog {res['catalog']}")
+        if res["n_failed"]:
+            raise DataError(f"{catalog}: {res['n_failed']} sequence(s) without a trajectory (lines above)")
+

@@ -4,7 +4,7 @@ the 1 -> 2 actor scaling, on a local Ray cluster.
 Copies the scans of the KITTI slice (``../shared/data/kitti``, real HDL-64 scans, every sequence
 00-10) into a pose-less pool (``--copies`` copies of each sequence, so there are enough tasks),
 catalogs it and runs the job with 1 and then 2 concurrent tasks (one CPU each), a fresh estimate
-each time. Reports frames/s per actor (frames over the summed task time) and the wall-clock
+each time (after an unreported warm-up run). Reports frames/s per actor (frames over the summed task time) and the wall-clock
 speed-up of 2 actors over 1.
 
     OMP_NUM_THREADS=1 python benchmarks/trajectory_speed.py [--copies 2]
@@ -45,7 +45,7 @@ def main() -> None:
         cat = write_catalog(build_catalog(tmp), tmp / "catalog.parquet")
         cfg = load_config(None, [f"storage.root={tmp / 'run'}", "ray.num_cpus=2"])
         out: dict = {"sequences": len(seqs) * args.copies}
-        for n in (1, 2):
+        for n in (2, 1, 2):  # the first run warms Ray Data and the workers up; not reported
             shutil.rmtree(tmp / "poses_est", ignore_errors=True)
             write_catalog(build_catalog(tmp), cat)
             res = estimate_trajectories(cfg, cat, "kiss-icp", concurrency=n)

@@ -83,6 +83,7 @@ def estimate_trajectories(cfg: Config, catalog_path: str | Path, method: str, ch
         from activelo_dist.pipeline.ray_utils import init_ray
 
         init_ray(cfg.ray)
+        t0 = time.perf_counter()  # the wall time of the job, without starting Ray
         par = concurrency or max(1, min(len(rows), int(ray.cluster_resources().get("CPU", 1))))
         ds = ray.data.from_items(rows, override_num_blocks=len(rows)).map(_estimate_row, num_cpus=1, concurrency=par)
         for r in ds.select_columns(["index", "sequence_id", "error", "n_frames", "length_m", "seconds", "path"]).iter_rows():

@@ -125,3 +125,16 @@ def test_ais_scores_do_not_change_when_the_pool_pose_files_are_removed(tmp_path)
     for key in ("sequence_id", "srl", "pil", "var_r", "var_t", "n_pairs"):
         assert np.array_equal(np.asarray(with_poses[key]), np.asarray(without[key])), key
     assert np.all(np.isfinite(np.asarray(without["srl"])))
+
+
+def test_itss_without_any_trajectory_says_how_to_get_one(tmp_path):
+    from activelo_dist.errors import SelectionError
+    from activelo_dist.pipeline.itss import run_itss
+
+    _pool(tmp_path / "pool", ["a", "b", "c"], drop_poses=["a", "b", "c"])
+    cat = write_catalog(build_catalog(tmp_path / "pool"), tmp_path / "pool" / "catalog.parquet")
+    cfg = load_config(None, [f"storage.root={tmp_path / 'root'}", "tracking.enabled=false", "itss.u=1"])
+    with pytest.raises(SelectionError, match=r"every pool sequence was quarantined \(first: a: DataError: sequence a: "
+                                             r"no trajectory: neither .*a\.txt nor .*poses_est/<method>/a\.txt exists "
+                                             r"\(estimate one with 'activelo data trajectories"):
+        run_itss(cfg, cat, 1, tmp_path / "out" / "selection.json", use_ray=False)

@@ -242,7 +242,8 @@ def _score_pool(cfg: Config, full: pa.Table, catalog_path: Path) -> _Scored:
     usable, excluded = _quarantine(full, cfg.data.strict)
     table = full.filter(pa.array(usable))
     if table.num_rows == 0:
-        raise SelectionError(f"{catalog_path}: every pool sequence was quarantined; see the warnings above")
+        first = f" (first: {excluded[0]['sequence_id']}: {excluded[0]['reason']})" if excluded else ""
+        raise SelectionError(f"{catalog_path}: every pool sequence was quarantined{first}; see the warnings above")
     table, stats = add_pool_scores(table, it.lambdas, it.normalisation)
     so_iv = make_intervals(_col(table, "s_o"), it.n_intervals, "s_o", it.interval_kind)
     v_iv = make_intervals(_col(table, "v_mean"), it.n_intervals, "v_mean", it.interval_kind)

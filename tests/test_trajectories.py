@@ -84,3 +84,30 @@ def test_kiss_icp_trajectories_of_a_poseless_pool_on_ray(ray_local, tmp_path):
     d_gt = np.linalg.norm(np.diff(T_gt[:, :3, 3], axis=0), axis=1).sum()
     assert d_gt > 1.0 and 0.75 < d_est / d_gt < 1.05, (d_est, d_gt)
     assert t.column("length_m")[0].as_py() == pytest.approx(d_est)
+
+
+def test_net_trajectories_in_process(tmp_path):
+    """--method net: a checkpoint's trajectory of each pose-less sequence (an untrained net here:
+    the wiring, file and catalog, not the accuracy)."""
+    import torch
+
+    from activelo_dist.model.net import build_model, model_params
+    from activelo_dist.pipeline.train import make_optimizer, save_checkpoint
+    from activelo_dist.pipeline.trajectories_job import estimate_trajectories
+
+    pool = tmp_path / "pool"
+    for i, sid in enumerate(("a", "b")):
+        write_fake_sequence(pool, sid, n_frames=4, n_points=300, seed=i)
+    (pool / "poses" / "a.txt").unlink()
+    cat = write_catalog(build_catalog(pool), pool / "catalog.parquet")
+    cfg = load_config(None, [f"storage.root={tmp_path / 'run'}", "preprocessing.n_points=128"])
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    (tmp_path / "ckpt").mkdir()
+    ckpt = save_checkpoint(tmp_path / "ckpt", model, make_optimizer(model, 1e-3, (0.9, 0.99)), model_params(cfg.model),
+                           {}, 1, [])
+    res = estimate_trajectories(cfg, cat, "net", ckpt, use_ray=False)
+    assert (res["n_estimated"], res["n_failed"], res["n_skipped"]) == (1, 0, 1), res
+    T = load_poses_file(pool / "poses_est" / "net" / "a.txt")
+    assert T.shape == (4, 4, 4) and np.all(np.isfinite(T)) and np.allclose(T[0], np.eye(4))
+    assert read_catalog(cat).column("pose_source").to_pylist() == ["estimated:net", "gt"]

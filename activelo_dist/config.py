@@ -108,6 +108,20 @@ class PreprocessingConfig(Section):
     cache: bool = True
 
 
+class LocalMapConfig(Section):
+    # Local-map inference (model.inference: local_map; model/local_map.py, docs/model.md): a voxel map
+    # of past registered scans, as KISS-ICP's.
+    voxel_size_m: float = Field(1.0, gt=0)
+    max_points_per_voxel: int = Field(10, ge=1)
+    max_distance_m: float = Field(60.0, gt=0)  # map points farther from the current pose are dropped
+    max_range_m: float = Field(0.0, ge=0)  # a scan's points added within this range of its sensor (0 = all)
+    source_points: int = Field(0, ge=0)  # source sample at inference (0 = the checkpoint's n_points)
+    initial_threshold_m: float = Field(2.0, gt=0)  # adaptive gate: sigma before any motion sample
+    min_motion_m: float = Field(0.1, ge=0)
+    gate_min_m: float = Field(0.3, gt=0)  # gate = 3 sigma within [gate_min_m, gate_max_m]
+    gate_max_m: float = Field(0.0, ge=0)  # 0 = the checkpoint's dense_max_corr_m
+
+
 class ModelConfig(Section):
     # HPPLO-Net-style pyramid (docs/model.md). Defaults are the fast CPU setting; paper_scale in docs.
     levels: int = Field(2, ge=1, le=5)
@@ -130,6 +144,10 @@ class ModelConfig(Section):
     dense_tol_rad: float = Field(1e-5, ge=0)
     # Starting pose of each pair at inference: the previous pair's predicted motion, or identity.
     init: Literal["constant_velocity", "identity"] = "constant_velocity"
+    # Inference (evaluate, odometry): each scan against the previous one, or against a local map of
+    # the past registered scans (training and AIS scoring stay frame to frame).
+    inference: Literal["frame_to_frame", "local_map"] = "frame_to_frame"
+    local_map: LocalMapConfig = LocalMapConfig()
     damping: float = Field(1e-6, ge=0)  # Marquardt damping of the 6x6 solve (relative to each diagonal entry)
     solver_iterations: int = Field(1, ge=1)  # Gauss-Newton steps per level
     normal_knn: int = Field(12, ge=3)  # only when no normals are given

@@ -29,6 +29,7 @@ _COMMAND_MODULES = [
     "activelo_dist.cli.train",
     "activelo_dist.cli.evaluate",
     "activelo_dist.cli.loop",
+    "activelo_dist.cli.odometry",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -93,10 +93,15 @@ class CheckpointPredictor(Predictor):
     preprocess: dict = field(default_factory=dict)
     batch_size: int = 8
     init: str = "constant_velocity"
+    inference: str = "frame_to_frame"  # or "local_map" (model.local_map: each scan against a voxel map)
+    local_map: dict = field(default_factory=dict)
     kind: ClassVar[str] = "checkpoint"
 
     def predict(self, root: str, sequence_id: str) -> np.ndarray:
         import torch
+
+        if self.inference == "local_map":
+            return self._predict_local_map(root, sequence_id)
 
         from activelo_dist.data.preprocess import PreprocessParams, ScanCache
         from activelo_dist.model.infer import predict_sequence
@@ -117,6 +122,8 @@ class CheckpointPredictor(Predictor):
         from activelo_dist.data.preprocess import PreprocessParams, ScanCache
         from activelo_dist.model.infer import predict_sequences
 
+        if self.inference == "local_map":  # scans one after another against the map: no lockstep batch
+            return [self._predict_local_map(root, sid) for root, sid in sequences]
         torch.set_num_threads(1)
         model, meta = _load_model(self.checkpoint)
         params = PreprocessParams.from_dict(meta.get("preprocess") or self.preprocess)
@@ -124,6 +131,16 @@ class CheckpointPredictor(Predictor):
         out = predict_sequences(model, meta, sequences, cache, batch_size=self.batch_size,
                                 point_columns=self.point_columns, init=self.init)
         return [np.asarray(T, dtype=np.float64) for T in out]
+
+    def _predict_local_map(self, root: str, sequence_id: str) -> np.ndarray:
+        import torch
+
+        from activelo_dist.model.local_map import predict_sequence_local_map
+
+        torch.set_num_threads(1)
+        model, meta = _load_model(self.checkpoint)
+        return predict_sequence_local_map(model, meta, root, sequence_id, self.local_map, self.cache_root or None,
+                                          self.point_columns, base_preprocess=self.preprocess)
 
 
 @dataclass(frozen=True)
@@ -161,11 +178,13 @@ def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> CheckpointPredi
     if not path.exists():
         raise ConfigError(f"{path}: checkpoint not found")
     read_checkpoint(path)  # checked once, up front: a bad file fails here, not as every row FAILED
+    local_map = cfg.model.inference == "local_map"
     return CheckpointPredictor(
-        label=f"net:{path.name}", point_columns=cfg.data.point_columns, checkpoint=str(path.resolve()),
+        label=f"net:{path.name}" + (":local_map" if local_map else ""), point_columns=cfg.data.point_columns, checkpoint=str(path.resolve()),
         cache_root=str(cfg.root_path() / "cache") if cfg.preprocessing.cache else "",
         preprocess=asdict(preprocess_params(cfg.preprocessing)), batch_size=cfg.evaluation.batch_size,
-        init=cfg.model.init,
+        init=cfg.model.init, inference=cfg.model.inference,
+        local_map=cfg.model.local_map.model_dump() if local_map else {},
     )
 
 

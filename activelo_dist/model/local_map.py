@@ -1,0 +1,245 @@
+"""Odometry against a local map: the net (or plain point-to-plane ICP) registers each scan to a
+voxel map of the past registered scans (``data.local_map.VoxelMap``), as KISS-ICP does.
+
+Per scan ``j`` (after the first, which founds the map and the world frame):
+
+1. **Prediction**: constant velocity, ``T_init = T_{j-2, j-1}`` (the last estimated motion).
+2. **Target**: the map expressed in the previous scan's frame ``j-1``; the net's pyramid levels
+   match the scan's sample against the previous scan's sample (as frame to frame), its dense
+   refinement matches against the map instead of the previous scan alone (``net.forward``'s
+   ``tgt_dense_*``). ``method="icp"`` skips the net: the project's point-to-plane solver
+   (``model.solver``) iterates hard nearest neighbours in the map with the target's planarity
+   and the gate as the only weights (no learned weight), from the same prediction.
+3. **Adaptive gate** (KISS-ICP's ``AdaptiveThreshold``): the deviation of each estimate from its
+   prediction, ``e = |t| + 2 r_max sin(theta / 2)`` (``r_max`` the preprocessing range), is kept
+   when the motion exceeds ``min_motion_m``; ``sigma = sqrt(mean e^2)`` (``initial_threshold_m``
+   before any sample) and the dense correspondence gate is ``3 sigma`` clipped to
+   ``[gate_min_m, gate_max_m]`` (``gate_max_m`` 0: the checkpoint's ``dense_max_corr_m``, the gate
+   the net was trained with).
+4. **Map update**: the scan's dense cloud (points, normals, planarity from preprocessing) is
+   added at its estimated pose; points farther than ``max_distance_m`` from it are dropped.
+
+``T_world_lidar`` of every scan is returned; ``timings`` holds the seconds spent in each part.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from activelo_dist.core.se3 import rotation_angle, se3_inverse
+from activelo_dist.data.kitti import KittiSequence
+from activelo_dist.data.local_map import VoxelMap
+from activelo_dist.data.preprocess import PreprocessParams, ScanCache
+from activelo_dist.errors import ConfigError, DataError
+from activelo_dist.model.net import OdometryNet
+from activelo_dist.model.solver import point_to_plane_step, transform
+
+INFERENCE_MODES = ("frame_to_frame", "local_map")
+MAP_METHODS = ("net", "icp")
+
+
+@dataclass
+class LocalMapParams:
+    """Plain arguments of local-map odometry (the ``model.local_map`` config section)."""
+
+    voxel_size_m: float = 1.0
+    max_points_per_voxel: int = 10
+    max_distance_m: float = 60.0  # map points farther than this from the current pose are dropped
+    max_range_m: float = 0.0  # scan points added only within this range of their sensor (0 = all)
+    source_points: int = 0  # points of the source sample at inference (0 = the checkpoint's n_points)
+    initial_threshold_m: float = 2.0
+    min_motion_m: float = 0.1
+    gate_min_m: float = 0.3
+    gate_max_m: float = 0.0  # 0 = the checkpoint's dense_max_corr_m
+    icp_iterations: int = 50
+    icp_tol_m: float = 1e-4
+    icp_tol_rad: float = 1e-5
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> LocalMapParams:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in (d or {}).items() if k in names})
+
+
+def source_params(meta: dict, params: LocalMapParams, base: dict | None = None) -> PreprocessParams:
+    """The checkpoint's preprocessing with ``source_points`` source points (when set) and a dense target."""
+    pre = dict(meta.get("preprocess") or base or {})
+    if params.source_points > 0:
+        pre["n_points"] = int(params.source_points)
+    pp = PreprocessParams.from_dict(pre)
+    if pp.dense_max_points <= 0:
+        raise ConfigError("local_map inference needs a dense target (preprocessing.dense_max_points > 0): the map is "
+                          "built from each scan's dense cloud")
+    return pp
+
+
+class AdaptiveThreshold:
+    """KISS-ICP's adaptive correspondence threshold from the deviation of estimates from predictions."""
+
+    def __init__(self, initial_threshold_m: float, min_motion_m: float, max_range_m: float):
+        self.initial = float(initial_threshold_m)
+        self.min_motion = float(min_motion_m)
+        self.max_range = float(max_range_m)
+        self.sse = 0.0
+        self.n = 0
+
+    def update(self, deviation: np.ndarray) -> None:
+        theta = float(rotation_angle(deviation[:3, :3]))
+        err = float(np.linalg.norm(deviation[:3, 3])) + 2.0 * self.max_range * np.sin(theta / 2.0)
+        if err > self.min_motion:
+            self.sse += err * err
+            self.n += 1
+
+    @property
+    def sigma(self) -> float:
+        return self.initial if self.n < 1 else float(np.sqrt(self.sse / self.n))
+
+
+@dataclass
+class LocalMapOdometry:
+    """Feed prepared scans (``ScanCache`` dicts with a dense target) in order; ``register`` returns each pose."""
+
+    model: OdometryNet | None
+    params: LocalMapParams
+    max_range_m: float = 60.0  # of the preprocessing: scales the rotation part of the model error
+    method: str = "net"
+    timings: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.method not in MAP_METHODS:
+            raise ConfigError(f"local map: method must be one of {MAP_METHODS}, got {self.method!r}")
+        if self.method == "net" and self.model is None:
+            raise ConfigError("local map: method 'net' needs a model")
+        p = self.params
+        self.map = VoxelMap(p.voxel_size_m, p.max_points_per_voxel, p.max_distance_m, p.max_range_m)
+        self.threshold = AdaptiveThreshold(p.initial_threshold_m, p.min_motion_m, self.max_range_m)
+        trained_gate = self.model.params.dense_max_corr_m if self.model is not None else 1.0
+        self.gate_max = p.gate_max_m if p.gate_max_m > 0 else trained_gate
+        self.poses: list[np.ndarray] = []
+        self.prev: dict | None = None
+        self.T_last = np.eye(4)
+        self.gates: list[float] = []
+        for k in ("map", "register", "update"):
+            self.timings.setdefault(k, 0.0)
+
+    def gate(self) -> float:
+        return float(np.clip(3.0 * self.threshold.sigma, min(self.params.gate_min_m, self.gate_max), self.gate_max))
+
+    def register(self, scan: dict) -> np.ndarray:
+        """The pose ``T_world_lidar [4, 4]`` of the next scan (``xyz``/``normals``/``planarity`` sample and ``dense_*``)."""
+        if "dense_xyz" not in scan:
+            raise DataError("local map: a scan without its dense cloud (preprocessing.dense_max_points is 0)")
+        if self.prev is None:
+            T = np.eye(4)
+        else:
+            t0 = time.perf_counter()
+            T_world_prev = self.poses[-1]
+            map_xyz, map_n = self.map.in_frame(T_world_prev)
+            tree = cKDTree(map_xyz, balanced_tree=False)
+            t1 = time.perf_counter()
+            gate = self.gate()
+            self.gates.append(gate)
+            tgt = {"dense_xyz": map_xyz, "dense_normals": map_n, "dense_planarity": self.map.planarity, "tree": tree}
+            if self.method == "net":
+                T_rel = self._net(scan, tgt, gate)
+            else:
+                T_rel = self._icp(scan, tgt, gate)
+            t2 = time.perf_counter()
+            if not np.all(np.isfinite(T_rel)):
+                raise DataError(f"local map: scan {len(self.poses)}: registration returned a non-finite transform")
+            self.threshold.update(se3_inverse(self.T_last) @ T_rel)
+            self.T_last = T_rel
+            T = T_world_prev @ T_rel
+            self.timings["map"] += t1 - t0
+            self.timings["register"] += t2 - t1
+        t3 = time.perf_counter()
+        self.map.add(T, scan["dense_xyz"], scan.get("dense_normals"), scan.get("dense_planarity"))
+        self.map.remove_far(T[:3, 3])
+        self.timings["update"] += time.perf_counter() - t3
+        self.poses.append(T)
+        self.prev = scan
+        return T.copy()
+
+    def _net(self, scan: dict, tgt: dict, gate: float) -> np.ndarray:
+        from activelo_dist.model.infer import predict_pairs
+
+        assert self.model is not None and self.prev is not None
+        keep = self.model.params.dense_max_corr_m
+        self.model.params.dense_max_corr_m = gate
+        try:
+            return predict_pairs(self.model, scan["xyz"][None], self.prev["xyz"][None], scan["normals"][None],
+                                 self.prev["normals"][None], [tgt], self.T_last[None],
+                                 scan["planarity"][None] if "planarity" in scan else None)[0]
+        finally:
+            self.model.params.dense_max_corr_m = keep
+
+    @torch.no_grad()
+    def _icp(self, scan: dict, tgt: dict, gate: float) -> np.ndarray:
+        """Point-to-plane ICP of the scan's sample against the map: the project's solver, unit weights
+        times the target's planarity and the gate (no learned weight)."""
+        p = self.params
+        src = torch.from_numpy(np.asarray(scan["xyz"], np.float32))[None]
+        q_all = np.asarray(tgt["dense_xyz"], np.float32)
+        n_all = np.asarray(tgt["dense_normals"], np.float32)
+        pl_all = np.asarray(tgt["dense_planarity"], np.float32)
+        T = torch.from_numpy(self.T_last.copy())[None]
+        for _ in range(max(1, p.icp_iterations)):
+            pw = transform(T, src)
+            dist, idx = tgt["tree"].query(pw[0].numpy(), 1, distance_upper_bound=gate)
+            ok = np.isfinite(dist)
+            if ok.sum() < 6:
+                break
+            idx = np.where(ok, idx, 0)
+            w = torch.from_numpy((pl_all[idx] * ok).astype(np.float64))[None]
+            dT = point_to_plane_step(pw, torch.from_numpy(q_all[idx])[None], torch.from_numpy(n_all[idx])[None], w)
+            T = dT @ T
+            c = float(np.clip((np.trace(dT[0, :3, :3].numpy()) - 1.0) / 2.0, -1.0, 1.0))
+            if float(dT[0, :3, 3].norm()) < p.icp_tol_m and np.arccos(c) < p.icp_tol_rad:
+                break
+        return T[0].numpy()
+
+
+def run_local_map(model: OdometryNet | None, scans, params: LocalMapParams, max_range_m: float = 60.0,
+                  method: str = "net", progress=None) -> tuple[np.ndarray, LocalMapOdometry]:
+    """``T_world_lidar [n, 4, 4]`` of prepared scans (an iterable of ``ScanCache`` dicts) and the odometry
+    (its map, gates and timings). ``progress(i, n_done_seconds)`` after each scan, when given."""
+    odo = LocalMapOdometry(model, params, max_range_m, method)
+    t0 = time.perf_counter()
+    for i, scan in enumerate(scans):
+        odo.register(scan)
+        if progress is not None:
+            progress(i + 1, time.perf_counter() - t0)
+    return np.stack(odo.poses) if odo.poses else np.zeros((0, 4, 4)), odo
+
+
+def predict_sequence_local_map(
+    model: OdometryNet | None,
+    meta: dict,
+    root: str | Path,
+    sequence_id: str,
+    params: LocalMapParams | dict | None = None,
+    cache_root: str | Path | None = None,
+    point_columns: int = 4,
+    method: str = "net",
+    base_preprocess: dict | None = None,
+) -> np.ndarray:
+    """``T_world_lidar [n_scans, 4, 4]`` of a sequence's scans (first = identity) against the local map."""
+    params = params if isinstance(params, LocalMapParams) else LocalMapParams.from_dict(params)
+    seq = KittiSequence(root, sequence_id, point_columns)
+    frames = [int(f) for f in seq.scan_frames]
+    if not frames:
+        raise DataError(f"{seq.velodyne_dir}: no scans for sequence {sequence_id}")
+    pp = source_params(meta, params, base_preprocess)
+    cache = ScanCache(cache_root, pp, point_columns)
+    T, _ = run_local_map(model, (cache.get(root, sequence_id, f) for f in frames), params, pp.max_range_m, method)
+    return T
+
+
+def local_map_params_dict(params: LocalMapParams) -> dict:
+    return asdict(params)

@@ -25,6 +25,7 @@ Per scan ``j`` (after the first, which founds the map and the world frame):
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -110,6 +111,7 @@ class LocalMapOdometry:
     max_range_m: float = 60.0  # of the preprocessing: scales the rotation part of the model error
     method: str = "net"
     timings: dict = field(default_factory=dict)
+    clock: Callable[[], float] = time.perf_counter  # of ``timings`` (``time.process_time``: CPU seconds)
 
     def __post_init__(self):
         if self.method not in MAP_METHODS:
@@ -138,11 +140,11 @@ class LocalMapOdometry:
         if self.prev is None:
             T = np.eye(4)
         else:
-            t0 = time.perf_counter()
+            t0 = self.clock()
             T_world_prev = self.poses[-1]
             map_xyz, map_n = self.map.in_frame(T_world_prev)
             tree = cKDTree(map_xyz, balanced_tree=False)
-            t1 = time.perf_counter()
+            t1 = self.clock()
             gate = self.gate()
             self.gates.append(gate)
             tgt = {"dense_xyz": map_xyz, "dense_normals": map_n, "dense_planarity": self.map.planarity, "tree": tree}
@@ -150,7 +152,7 @@ class LocalMapOdometry:
                 T_rel = self._net(scan, tgt, gate)
             else:
                 T_rel = self._icp(scan, tgt, gate)
-            t2 = time.perf_counter()
+            t2 = self.clock()
             if not np.all(np.isfinite(T_rel)):
                 raise DataError(f"local map: scan {len(self.poses)}: registration returned a non-finite transform")
             self.threshold.update(se3_inverse(self.T_last) @ T_rel)
@@ -158,10 +160,10 @@ class LocalMapOdometry:
             T = T_world_prev @ T_rel
             self.timings["map"] += t1 - t0
             self.timings["register"] += t2 - t1
-        t3 = time.perf_counter()
+        t3 = self.clock()
         self.map.add(T, scan["dense_xyz"], scan.get("dense_normals"), scan.get("dense_planarity"))
         self.map.remove_far(T[:3, 3])
-        self.timings["update"] += time.perf_counter() - t3
+        self.timings["update"] += self.clock() - t3
         self.poses.append(T)
         self.prev = scan
         return T.copy()
@@ -206,10 +208,11 @@ class LocalMapOdometry:
 
 
 def run_local_map(model: OdometryNet | None, scans, params: LocalMapParams, max_range_m: float = 60.0,
-                  method: str = "net", progress=None) -> tuple[np.ndarray, LocalMapOdometry]:
+                  method: str = "net", progress=None, clock: Callable[[], float] = time.perf_counter,
+                  ) -> tuple[np.ndarray, LocalMapOdometry]:
     """``T_world_lidar [n, 4, 4]`` of prepared scans (an iterable of ``ScanCache`` dicts) and the odometry
     (its map, gates and timings). ``progress(i, n_done_seconds)`` after each scan, when given."""
-    odo = LocalMapOdometry(model, params, max_range_m, method)
+    odo = LocalMapOdometry(model, params, max_range_m, method, clock=clock)
     t0 = time.perf_counter()
     for i, scan in enumerate(scans):
         odo.register(scan)

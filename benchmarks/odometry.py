@@ -1,0 +1,199 @@
+"""Odometry drift and speed on a catalog: KISS-ICP, plain ICP against the local map, the net frame to
+frame and the net against the local map, on the same scans (one thread).
+
+    python benchmarks/odometry.py --checkpoint models/synthetic-benchmark.pt --catalog POOL/catalog.parquet \
+        [--split test] [--sequences test_s1_0 ...] [--methods kiss-icp icp-map net-f2f net-map] \
+        [--max-scans 0] [--jsonl rows.jsonl] [--set model.local_map.max_points_per_voxel=10 ...]
+
+Methods: ``kiss-icp`` (data/baselines.py, the evaluation config's parameters), ``icp-map`` (the project's
+point-to-plane solver against the local map, no learned weight, model/local_map.py), ``net-f2f`` (the net,
+each scan against the previous one, constant-velocity start: ``activelo evaluate``'s default), ``net-map``
+(the net against the local map: ``model.inference=local_map``), and any other classical baseline name
+(``icp-po2pl``, ``vgicp``, ``icp-po2po``) for the "best classical method" of each sequence.
+
+Each sequence's scans are preprocessed once (in memory, timed: ``preprocess`` ms/scan) and fed to the
+three net/ICP methods; KISS-ICP and the other baselines read the raw scans (their own preprocessing is
+inside their time). Drift as ``activelo evaluate`` computes it (camera-0 frame, KITTI segments); group
+rows pool the segments of their sequences. Prints one line per sequence and method, then a JSON
+object on the last line: per method the group t_rel (%) / r_rel (deg/100m), frames/s and ms per part;
+per sequence the t_rel of each method; wins of net-map against KISS-ICP; divergences (a sequence
+over 2x its best classical method).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+CLASSICAL_MAP = "icp-map"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", default=str(Path(__file__).resolve().parents[1] / "models" / "synthetic-benchmark.pt"))
+    ap.add_argument("--catalog", required=True)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--sequences", nargs="*", default=None)
+    ap.add_argument("--methods", nargs="*", default=["kiss-icp", "icp-map", "net-f2f", "net-map"])
+    ap.add_argument("--max-scans", type=int, default=0, help="first N scans of each sequence (0 = all)")
+    ap.add_argument("--jsonl", default=None, help="append each (sequence, method) row here as it finishes")
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                    help="seconds of every figure: wall clock, or this process's CPU time (a loaded machine)")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="config override (model.local_map.*)")
+    args = ap.parse_args()
+
+    import torch
+
+    from activelo_dist.config import load_config
+    from activelo_dist.core.metrics import KITTI_LENGTHS_M, SequenceErrors, average_rows, summarize
+    from activelo_dist.data.baselines import BASELINES, baseline_params, get_baseline
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.data.kitti import KittiSequence
+    from activelo_dist.data.preprocess import ScanCache
+    from activelo_dist.model.infer import load_checkpoint, predict_scans
+    from activelo_dist.model.local_map import LocalMapParams, run_local_map, source_params
+    from activelo_dist.model.pairs import with_tree
+    from activelo_dist.pipeline.evaluate import evaluate_poses
+
+    torch.set_num_threads(1)
+    clock = time.perf_counter if args.clock == "wall" else time.process_time
+    cfg = load_config([], args.sets)
+    lm = LocalMapParams.from_dict(cfg.model.local_map.model_dump())
+    model, meta = load_checkpoint(args.checkpoint)
+    pp = source_params(meta, lm)
+    rows = read_catalog(args.catalog).to_pylist()
+    rows = [r for r in rows if (args.split in ("", "all") or r["split"] == args.split)]
+    if args.sequences:
+        rows = [r for r in rows if r["sequence_id"] in set(args.sequences)]
+    if not rows:
+        sys.exit(f"{args.catalog}: no sequences in split {args.split!r} {args.sequences or ''}")
+    errs: dict[str, dict[str, SequenceErrors]] = {m: {} for m in args.methods}
+    secs: dict[str, dict[str, float]] = {m: {} for m in args.methods}
+    n_scans_total = 0
+    prep_total = 0.0
+    group_of = {}
+    for r in rows:
+        sid, root = str(r["sequence_id"]), str(r["root"])
+        group_of[sid] = r.get("group") or "all"
+        seq = KittiSequence(root, sid)
+        frames = [int(f) for f in seq.scan_frames][: args.max_scans or None]
+        sub = _Subset(seq, frames)
+        cache = ScanCache(None, pp)
+        scans = None
+        prep_seq = 0.0
+        if any(m in ("icp-map", "net-f2f", "net-map") for m in args.methods):
+            t0 = clock()
+            scans = [cache.get(root, sid, f) for f in frames]
+            prep_seq = clock() - t0
+            prep_total += prep_seq
+        n_scans_total += len(frames)
+        for m in args.methods:
+            t0 = clock()
+            parts: dict = {}
+            if m in BASELINES:
+                odo = get_baseline(m, baseline_params(m, cfg.evaluation))
+                T = odo.run(seq.iter_scans(frames))
+            elif m == "net-f2f":
+                assert scans is not None
+                T, parts = _frame_to_frame(model, scans, predict_scans, with_tree, clock)
+            elif m in ("net-map", "icp-map"):
+                assert scans is not None
+                T, odo = run_local_map(model if m == "net-map" else None, scans, lm, pp.max_range_m,
+                                       "net" if m == "net-map" else "icp", clock=clock)
+                parts = dict(odo.timings)
+            else:
+                sys.exit(f"unknown method {m!r}")
+            dt = clock() - t0
+            e = evaluate_poses(sub, T, KITTI_LENGTHS_M, 10)
+            errs[m][sid], secs[m][sid] = e, dt
+            s = e.summary()
+            row = {"sequence_id": sid, "group": group_of[sid], "method": m, "n_scans": len(frames),
+                   "t_rel": s["t_rel"], "r_rel": s["r_rel"], "rpe_t": s["rpe_t"], "seconds": dt,
+                   "ms_per_scan": {k: 1000 * v / len(frames) for k, v in parts.items()},
+                   "preprocess_ms_per_scan": 1000 * prep_seq / len(frames) if prep_seq else None}
+            print(f"{sid:10s} {m:9s} t_rel {_f(s['t_rel'])} r_rel {_f(s['r_rel'])} rpe {_f(s['rpe_t'], 3)} m  "
+                  f"{len(frames) / dt:5.1f} frames/s (registration, {args.clock})", flush=True)
+            if args.jsonl:
+                with open(args.jsonl, "a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+    groups = sorted(set(group_of.values()))
+    out: dict = {"clock": args.clock, "catalog": args.catalog, "split": args.split, "n_sequences": len(rows), "n_scans": n_scans_total,
+                 "checkpoint": args.checkpoint, "local_map": lm.__dict__, "source_points": pp.n_points,
+                 "preprocess_ms_per_scan": 1000 * prep_total / max(1, n_scans_total) if prep_total else None,
+                 "methods": {}, "sequences_t_rel_pct": {}}
+    for m in args.methods:
+        grow = {g: summarize([errs[m][s] for s in errs[m] if group_of[s] == g]) for g in groups}
+        reg_s = sum(secs[m].values())
+        out["methods"][m] = {
+            "groups": {g: {"t_rel_pct": v["t_rel"], "r_rel_deg_per_100m": v["r_rel"], "rpe_t_m": v["rpe_t"]}
+                       for g, v in grow.items()},
+            "avg_t_rel_pct": average_rows(list(grow.values()))["t_rel"],
+            "registration_frames_per_s": n_scans_total / max(reg_s, 1e-9),
+        }
+    for s in group_of:
+        out["sequences_t_rel_pct"][s] = {m: errs[m][s].summary()["t_rel"] for m in args.methods}
+    classical = [m for m in args.methods if m in BASELINES or m == CLASSICAL_MAP]
+    if "net-map" in args.methods and "kiss-icp" in args.methods:
+        st = out["sequences_t_rel_pct"]
+        out["net_map_wins_vs_kiss"] = sorted(s for s in st if _lt(st[s]["net-map"], st[s]["kiss-icp"]))
+        out["net_map_losses_vs_kiss"] = sorted(s for s in st if not _lt(st[s]["net-map"], st[s]["kiss-icp"]))
+    if "net-map" in args.methods and classical:
+        st = out["sequences_t_rel_pct"]
+        div = {}
+        for s in st:
+            best = min((st[s][c] for c in classical if st[s][c] is not None), default=None)
+            if best is not None and st[s]["net-map"] is not None and st[s]["net-map"] > 2 * best:
+                div[s] = {"net_map": st[s]["net-map"], "best_classical": best}
+        out["net_map_divergences"] = div
+        out["classical_methods_compared"] = classical
+    print(json.dumps(out, default=float))
+
+
+class _Subset:
+    """A ``KittiSequence`` seen through its first frames only (for ``evaluate_poses``)."""
+
+    def __init__(self, seq, frames):
+        self._seq, self.scan_frames = seq, np.asarray(frames, dtype=np.int64)
+
+    def __getattr__(self, name):
+        return getattr(self._seq, name)
+
+
+def _frame_to_frame(model, scans, predict_scans, with_tree, clock=time.perf_counter):
+    """The net frame to frame from a constant-velocity start (``infer.predict_sequence``'s loop)."""
+    t_tree = t_reg = 0.0
+    poses = [np.eye(4)]
+    prev = None
+    T_last = None
+    for scan in scans:
+        t0 = clock()
+        scan = with_tree(scan)
+        t1 = clock()
+        if prev is not None:
+            T = predict_scans(model, [scan], [prev], None if T_last is None else T_last[None])[0]
+            T_last = T
+            poses.append(poses[-1] @ T)
+        t_reg += clock() - t1
+        t_tree += t1 - t0
+        prev = scan
+    return np.stack(poses), {"tree": t_tree, "register": t_reg}
+
+
+def _f(v, nd=2):
+    return "  n/a" if v is None else f"{v:6.{nd}f}"
+
+
+def _lt(a, b):
+    return a is not None and b is not None and a < b
+
+
+if __name__ == "__main__":
+    main()

@@ -118,10 +118,21 @@ def test_local_map_drifts_less_than_frame_to_frame(synthetic_drive):
         return np.linalg.norm(gt[:, :3, 3] - T[:, :3, 3], axis=1)
 
     e_f2f = err(predict_sequence(model, meta, synthetic_drive, "drive0"))
-    e_map = err(predict_sequence_local_map(model, meta, synthetic_drive, "drive0"))
+    T_map = predict_sequence_local_map(model, meta, synthetic_drive, "drive0")
+    e_map = err(T_map)
     # seen: final 0.90 m frame to frame against 0.08 m on the map (40 scans of a like drive)
     assert e_map[-1] < 0.5 * e_f2f[-1], (e_map[-1], e_f2f[-1])
     assert e_map.mean() < 0.5 * e_f2f.mean(), (e_map.mean(), e_f2f.mean())
+    # `evaluate` takes the mode from the config (model.inference), through the same code
+    from activelo_dist.config import load_config
+    from activelo_dist.pipeline.evaluate import checkpoint_predictor
+
+    cfg = load_config([], ["model.inference=local_map", "preprocessing.cache=false"])
+    pred = checkpoint_predictor(cfg, SHIPPED)
+    assert pred.label.endswith(":local_map")
+    np.testing.assert_allclose(pred.predict(str(synthetic_drive), "drive0"), T_map, atol=1e-9)
+    cfg = load_config([], ["preprocessing.cache=false"])
+    assert checkpoint_predictor(cfg, SHIPPED).inference == "frame_to_frame"
 
 
 def test_plain_icp_on_the_map_registers_the_drive(synthetic_drive):

@@ -3,7 +3,8 @@ frame and the net against the local map, on the same scans (one thread).
 
     python benchmarks/odometry.py --checkpoint models/synthetic-benchmark.pt --catalog POOL/catalog.parquet \
         [--split test] [--sequences test_s1_0 ...] [--methods kiss-icp icp-map net-f2f net-map] \
-        [--max-scans 0] [--jsonl rows.jsonl] [--set model.local_map.max_points_per_voxel=10 ...]
+        [--max-scans 0] [--jsonl rows.jsonl] [--clock wall|cpu] [--set model.local_map.max_points_per_voxel=10 ...]
+    python benchmarks/odometry.py --catalog POOL/catalog.parquet --summarize a.jsonl b.jsonl   # pool split runs
 
 Methods: ``kiss-icp`` (data/baselines.py, the evaluation config's parameters), ``icp-map`` (the project's
 point-to-plane solver against the local map, no learned weight, model/local_map.py), ``net-f2f`` (the net,
@@ -47,8 +48,13 @@ def main() -> None:
     ap.add_argument("--jsonl", default=None, help="append each (sequence, method) row here as it finishes")
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                     help="seconds of every figure: wall clock, or this process's CPU time (a loaded machine)")
+    ap.add_argument("--summarize", nargs="*", default=None, metavar="JSONL",
+                    help="no run: pool the rows of earlier --jsonl files (runs split over sequences) into the JSON")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override (model.local_map.*)")
     args = ap.parse_args()
+    if args.summarize:
+        print(json.dumps(summarize_rows(args.summarize, args.catalog), default=float))
+        return
 
     import torch
 
@@ -155,6 +161,56 @@ def main() -> None:
         out["net_map_divergences"] = div
         out["classical_methods_compared"] = classical
     print(json.dumps(out, default=float))
+
+
+def summarize_rows(paths: list[str], catalog: str) -> dict:
+    """Group rows from per-sequence JSONL rows: a group's t_rel / r_rel pools its sequences' segments
+    (as ``activelo evaluate``), i.e. the per-sequence figures weighted by their segment counts (which
+    depend on the ground truth only)."""
+    from activelo_dist.core.metrics import KITTI_LENGTHS_M
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.data.kitti import KittiSequence
+    from activelo_dist.pipeline.evaluate import evaluate_poses
+
+    roots = {str(r["sequence_id"]): str(r["root"]) for r in read_catalog(catalog).to_pylist()}
+    rows = [json.loads(ln) for p in paths for ln in Path(p).read_text().splitlines() if ln.strip()]
+    last = {(r["sequence_id"], r["method"]): r for r in rows}  # a rerun of a (sequence, method) wins
+    n_seg: dict[str, int] = {}
+    for sid in sorted({k[0] for k in last}):
+        seq = _Subset(KittiSequence(roots[sid], sid), [])
+        n = next(r["n_scans"] for k, r in last.items() if k[0] == sid)
+        seq.scan_frames = np.asarray(seq._seq.scan_frames[:n])
+        n_seg[sid] = int(evaluate_poses(seq, seq.poses[seq.scan_frames], KITTI_LENGTHS_M, 10).summary()["n_segments"])
+    methods = sorted({k[1] for k in last})
+    seqs = sorted(n_seg)
+    group_of = {s: next(r["group"] for k, r in last.items() if k[0] == s) for s in seqs}
+    out: dict = {"from": paths, "n_sequences": len(seqs), "methods": {}, "sequences_t_rel_pct": {}}
+    for m in methods:
+        groups = {}
+        for g in sorted(set(group_of.values())):
+            rs = [(last[(s, m)], n_seg[s]) for s in seqs if group_of[s] == g and (s, m) in last]
+            w = sum(n for r, n in rs if r["t_rel"] is not None)
+            groups[g] = {"t_rel_pct": sum(r["t_rel"] * n for r, n in rs if r["t_rel"] is not None) / w if w else None,
+                         "r_rel_deg_per_100m": sum(r["r_rel"] * n for r, n in rs if r["r_rel"] is not None) / w if w else None,
+                         "n_sequences": len(rs)}
+        vals = [v["t_rel_pct"] for v in groups.values() if v["t_rel_pct"] is not None]
+        ms = [r for k, r in last.items() if k[1] == m]
+        out["methods"][m] = {"groups": groups, "avg_t_rel_pct": float(np.mean(vals)) if vals else None,
+                             "registration_frames_per_s": sum(r["n_scans"] for r in ms) / max(1e-9, sum(r["seconds"] for r in ms))}
+    st = {s: {m: last[(s, m)]["t_rel"] for m in methods if (s, m) in last} for s in seqs}
+    out["sequences_t_rel_pct"] = st
+    if "net-map" in methods and "kiss-icp" in methods:
+        out["net_map_wins_vs_kiss"] = sorted(s for s in st if _lt(st[s].get("net-map"), st[s].get("kiss-icp")))
+        out["net_map_losses_vs_kiss"] = sorted(s for s in st if not _lt(st[s].get("net-map"), st[s].get("kiss-icp")))
+        classical = [m for m in methods if m not in ("net-map", "net-f2f")]
+        div = {}
+        for s in st:
+            best = min((st[s][c] for c in classical if st[s].get(c) is not None), default=None)
+            if best is not None and st[s].get("net-map") is not None and st[s]["net-map"] > 2 * best:
+                div[s] = {"net_map": st[s]["net-map"], "best_classical": best}
+        out["net_map_divergences"] = div
+        out["classical_methods_compared"] = classical
+    return out
 
 
 class _Subset:

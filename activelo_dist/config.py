@@ -112,7 +112,7 @@ class LocalMapConfig(Section):
     # Local-map inference (model.inference: local_map; model/local_map.py, docs/model.md): a voxel map
     # of past registered scans, as KISS-ICP's.
     voxel_size_m: float = Field(1.0, gt=0)
-    max_points_per_voxel: int = Field(10, ge=1)
+    max_points_per_voxel: int = Field(20, ge=1)
     max_distance_m: float = Field(60.0, gt=0)  # map points farther from the current pose are dropped
     max_range_m: float = Field(0.0, ge=0)  # a scan's points added within this range of its sensor (0 = all)
     source_points: int = Field(0, ge=0)  # source sample at inference (0 = the checkpoint's n_points)

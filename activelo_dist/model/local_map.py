@@ -50,7 +50,7 @@ class LocalMapParams:
     """Plain arguments of local-map odometry (the ``model.local_map`` config section)."""
 
     voxel_size_m: float = 1.0
-    max_points_per_voxel: int = 10
+    max_points_per_voxel: int = 20
     max_distance_m: float = 60.0  # map points farther than this from the current pose are dropped
     max_range_m: float = 0.0  # scan points added only within this range of their sensor (0 = all)
     source_points: int = 0  # points of the source sample at inference (0 = the checkpoint's n_points)

@@ -99,8 +99,8 @@ def synthetic_drive(tmp_path_factory):
     return root
 
 
-@pytest.mark.slow  # ~15 s alone, 30 s on a loaded 2-core machine: two 25-scan runs of the net
 def test_local_map_drifts_less_than_frame_to_frame(synthetic_drive):
+    """~10 s on a free machine (two 25-scan runs of the net and one through the evaluate predictor)."""
     import torch
 
     from activelo_dist.data.kitti import KittiSequence
@@ -191,7 +191,7 @@ def _check_outputs(out: Path, n: int, Tr: np.ndarray | None):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
-@pytest.mark.slow  # ~25 s: three processes that load torch, five real scans preprocessed
+@pytest.mark.slow  # 14 s on a free machine, ~50 s loaded: three processes that load torch, real scans
 def test_odometry_on_real_kitti_with_and_without_ground_truth(kitti_root, tmp_path):
     from activelo_dist.data.kitti import KittiSequence
 

@@ -10,6 +10,8 @@ arguments; nothing deep inside the library receives the whole tree.
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -17,6 +19,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ConfigError
 from activelo_dist.redact import redact
 
@@ -51,7 +54,26 @@ class Section(BaseModel):
                   else isinstance(value, (int, float)) and not isinstance(value, bool))
             if not ok:
                 raise _ScalarKindError(name, f"must be {want.__name__}, got {type(value).__name__} {value!r}")
+        for name, value in data.items():
+            why = _number_problem(value)
+            if why and name in cls.model_fields:
+                raise _ScalarKindError(name, why)
         return data
+
+
+MAX_CONFIG_INT = 2**53  # larger integers are no count, size or seed this package uses
+
+
+def _number_problem(value: Any) -> str | None:
+    """Numbers in a config must be finite (no .inf/.nan) and integers of a sane size."""
+    for v in value if isinstance(value, (list, tuple)) else [value]:
+        if isinstance(v, bool):
+            continue
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"must be a finite number, got {v!r}"
+        if isinstance(v, int) and abs(v) > MAX_CONFIG_INT:
+            return f"integer out of range (|value| <= 2**53), got one of {len(str(abs(v)))} digits"
+    return None
 
 
 class StorageConfig(Section):
@@ -285,6 +307,16 @@ class TrackingConfig(Section):
     experiment: str = "activelo"
     enabled: bool = True
 
+    @field_validator("experiment")
+    @classmethod
+    def _experiment_is_a_folder_name(cls, v: str) -> str:  # it names <root>/runs/<experiment>/
+        from activelo_dist.names import name_problem
+
+        why = name_problem(v)
+        if why:
+            raise ValueError(why)
+        return v
+
 
 class RayConfig(Section):
     # Empty: start (or join) a local cluster; "auto" or ray://… to join an existing one.
@@ -326,13 +358,17 @@ class Config(Section):
         return root / "runs" / self.tracking.experiment
 
     def mlflow_uri(self) -> str:
+        """The tracking URI, without user info: its credentials go to MLflow's own environment
+        variables (``credentials.use_uri``), so the URI can be shown and stored."""
+        from activelo_dist.credentials import use_uri
+
         env = os.environ.get("ACTIVELO_MLFLOW_URI")
         if env:
-            return env
+            return use_uri(env)
         if self.storage.mlflow_uri:
-            return self.storage.mlflow_uri
+            return use_uri(self.storage.mlflow_uri)
         if os.environ.get("MLFLOW_TRACKING_URI"):
-            return os.environ["MLFLOW_TRACKING_URI"]
+            return use_uri(os.environ["MLFLOW_TRACKING_URI"])
         return f"sqlite:///{self.root_path() / 'mlflow.db'}"
 
 
@@ -370,10 +406,9 @@ def parse_override(item: str) -> dict:
     parts = [p for p in key.strip().split(".") if p]
     if len(parts) < 2:
         raise ConfigError(f"--set {item!r}: the key must name a section and a key, e.g. train.lr=0.001")
-    try:
-        value = yaml.safe_load(raw) if raw != "" else ""
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {item!r}: value is not valid YAML: {exc}") from exc
+    from activelo_dist.safe_yaml import load as yaml_load
+
+    value = yaml_load(raw, f"--set {key.strip()}") if raw != "" else ""
     out: dict[str, Any] = {}
     cur = out
     for p in parts[:-1]:
@@ -394,14 +429,17 @@ def load_config(paths: list[str | Path] | str | Path | None = None, overrides: l
         p = Path(p)
         if not p.is_file():
             raise ConfigError(f"{p}: config file not found")
+        from activelo_dist.safe_yaml import load as yaml_load  # aliases, duplicate keys, huge ints refused
+
         try:
-            data = yaml.safe_load(p.read_bytes().decode("utf-8")) or {}
+            data = yaml_load(p.read_bytes().decode("utf-8"), str(p))
         except UnicodeDecodeError as exc:
             raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
         except OSError as exc:
             raise ConfigError(f"{p}: cannot read config ({exc.strerror or exc})") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {' '.join(str(exc).split())}") from None
+        if data is None:
+            logging.getLogger(__name__).warning("%s: the config file is empty; it sets nothing (defaults apply)", p)
+            data = {}
         if not isinstance(data, dict):
             raise ConfigError(f"{p}: expected a mapping of sections at the top level, got {type(data).__name__}")
         # Validate each file on its own too, so the message names the file with the bad key.
@@ -423,12 +461,20 @@ def config_to_dict(cfg: Config) -> dict:
     return cfg.model_dump(mode="json")
 
 
+def _redacted(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _redacted(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_redacted(v) for v in obj]
+    return redact(obj) if isinstance(obj, str) else obj
+
+
 def write_config(cfg: Config, path: str | Path) -> Path:
-    """Write the resolved config (every value, defaults included) as YAML."""
+    """Write the resolved config (every value, defaults included) as YAML, credentials masked."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+    tmp = temp_path(path)
+    tmp.write_text(yaml.safe_dump(_redacted(config_to_dict(cfg)), sort_keys=False))
     os.replace(tmp, path)
     return path
 

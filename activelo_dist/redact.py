@@ -24,10 +24,29 @@ def _userinfo(m: re.Match) -> str:
     return f"{m.group('scheme')}{m.group('user')}:{MASK}@"
 
 
+# a URI as it appears in a message: scheme:// and everything up to white space or a quote
+_URI_TOKEN = re.compile(r"\b[A-Za-z][A-Za-z0-9+.\-]*://[^\s'\"<>]*")
+
+
+def _uri_token(m: re.Match) -> str:
+    """User info ends at the LAST '@' of the URI (a password may hold '/', '@', ':' or '%')."""
+    tok = m.group(0)
+    scheme, _, rest = tok.partition("://")
+    at = rest.rfind("@")
+    if at < 0:
+        return tok
+    info = rest[:at]
+    if ":" not in info and "/" in info:  # an '@' in the path, no user info
+        return tok
+    user, colon, _pw = info.partition(":")
+    return f"{scheme}://{user}:{MASK}@{rest[at + 1:]}" if colon else f"{scheme}://{MASK}@{rest[at + 1:]}"
+
+
 def redact(text: object) -> str:
     """``text`` with credentials in URIs and secret ``key=value`` parameters masked."""
     s = str(text)
     if "@" in s:
+        s = _URI_TOKEN.sub(_uri_token, s)
         s = _USERINFO.sub(_userinfo, s)
     if "=" in s:
         s = _SECRET_PARAM.sub(lambda m: m.group("key") + MASK, s)

@@ -52,10 +52,11 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
             write_catalog,
             write_catalog_shards,
         )
-        from activelo_dist.data.outputs import check_output
+        from activelo_dist.data.outputs import check_not_dataset, check_output
 
+        check_not_dataset(out, [kitti_root])
         if shard_rows <= 0:  # a sharded catalog is a folder of part-*.parquet (replaced shard by shard)
-            check_output(out, "activelo data catalog", force=force)
+            check_output(out, "activelo data catalog", force=force, roots=[kitti_root])
         table = build_catalog(kitti_root, split=split, domain=domain, weather=weather, group=group,
                               point_columns=point_columns)
         if shard_rows > 0:
@@ -80,13 +81,13 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
     ) -> None:
         """Check every sequence of a catalog (scans, points, poses, calib, times, frame names); exit 1 if any is bad."""
         from activelo_dist.data.catalog import read_catalog
-        from activelo_dist.data.outputs import check_output
+        from activelo_dist.data.outputs import check_output, dataset_roots
         from activelo_dist.errors import ConfigError
 
         if scans not in ("all", "sample", "none"):
             raise ConfigError(f"--scans {scans!r}: expected all, sample or none")
         if out is not None:
-            check_output(out, "activelo data validate", inputs=[catalog], force=force)
+            check_output(out, "activelo data validate", inputs=[catalog], force=force, roots=dataset_roots(catalog))
         _validate(read_catalog(catalog), str(catalog), point_columns, scans, strict, out)
 
     @data_app.command("inspect")

@@ -27,11 +27,15 @@ def _outputs(cfg: Config, out: Path | None, poses_out: Path | None, label: str) 
     return out, Path(poses_out)
 
 
-def _check_outputs(out: Path, command: str, inputs: list, force: bool) -> None:
-    """Before any work: --out not an input, not a foreign file (without --force), its folder writable."""
-    from activelo_dist.data.outputs import check_output
+def _check_outputs(out: Path, poses_dir: Path, command: str, inputs: list, force: bool) -> None:
+    """Before any work: --out not an input, not a foreign file (without --force), its folder writable;
+    neither --out nor --poses-out inside a dataset root of the catalog (even with --force);
+    --poses-out a writable folder."""
+    from activelo_dist.data.outputs import check_output, check_output_dir, dataset_roots
 
-    check_output(out, command, inputs=inputs, force=force)
+    roots = dataset_roots(inputs[0])
+    check_output(out, command, inputs=inputs, force=force, roots=roots)
+    check_output_dir(poses_dir, "--poses-out", roots)
 
 
 def _finish(cfg: Config, result: dict, out: Path, command: str) -> None:
@@ -71,7 +75,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         predictor = checkpoint_predictor(cfg, checkpoint)
         out_json, poses_dir = _outputs(cfg, out, poses_out, predictor.label)
         catalog_path = catalog or cfg.catalog_path()
-        _check_outputs(out_json, "activelo evaluate", [catalog_path, checkpoint], force)
+        _check_outputs(out_json, poses_dir, "activelo evaluate", [catalog_path, checkpoint], force)
         with quiet(cfg.root_path(), "evaluate", verbose, f"evaluate {predictor.label}: predict every sequence"):
             result = evaluate_predictor(cfg, predictor, catalog_path, split or cfg.evaluation.split,
                                         poses_dir=poses_dir)
@@ -98,7 +102,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         cfg = load(config, set_)
         out_json, poses_dir = _outputs(cfg, out, poses_out, method)
         catalog_path = catalog or cfg.catalog_path()
-        _check_outputs(out_json, "activelo baseline", [catalog_path], force)
+        _check_outputs(out_json, poses_dir, "activelo baseline", [catalog_path], force)
         with quiet(cfg.root_path(), "baseline", verbose, f"baseline {method}: register every sequence"):
             result = evaluate_predictor(cfg, baseline_predictor(cfg, method), catalog_path, split,
                                         poses_dir=poses_dir)

@@ -22,16 +22,17 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         set_: list[str] = SetOpt,
     ) -> None:
         """Compute (or reuse) ITSS features, select u sequences (Eq. 10), write JSON, log to MLflow."""
-        from activelo_dist.data.outputs import check_output
+        from activelo_dist.data.outputs import check_output, dataset_roots
         from activelo_dist.pipeline.itss import run_itss
         from activelo_dist.pipeline.preflight import preflight
 
         cfg = load(config, set_)
         catalog_path = catalog or cfg.catalog_path()
-        check_output(out, "activelo itss", inputs=[catalog_path], force=force)
+        roots = dataset_roots(catalog_path)
+        check_output(out, "activelo itss", inputs=[catalog_path], force=force, roots=roots)
         if cfg.itss.features_cache == "":  # features.parquet goes beside --out
             check_output(out.parent / "features.parquet", "activelo itss", inputs=[catalog_path], force=force,
-                         what="features cache")
+                         what="features cache", roots=roots)
         preflight(cfg)
         with quiet(cfg.root_path(), "itss", verbose, "itss: features per sequence, then the exact selection"):
             res = run_itss(cfg, catalog_path, u, out, use_ray=not local)

@@ -11,6 +11,9 @@ import typer
 from activelo_dist.cli.common import ConfigOpt, SetOpt, load
 
 
+COMPARE_FILES = ("table.md", "table.json")
+
+
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
     @app.command("run")
     def run(
@@ -41,6 +44,9 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
 
                 con.status("Table I: reading the runs back from MLflow", ("compare",))
                 try:
+                    from activelo_dist.data.outputs import claim_folder
+
+                    claim_folder(compare_dir, "activelo run", files=COMPARE_FILES, accept=["activelo compare"])
                     table_text = do_compare(cfg.mlflow_uri(), cfg.tracking.experiment, compare_dir)["text"]
                 except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
                     logging.getLogger(__name__).warning("Table I not written: %s", exc)
@@ -68,11 +74,20 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         config: list[Path] = ConfigOpt,
         overrides: list[str] = SetOpt,
         tracking_uri: str = typer.Option("", help="MLflow URI (default: the config's)."),
+        force: bool = typer.Option(False, "--force", help="Write into a folder whose table.md/table.json "
+                                   "`activelo compare` or `activelo run` did not write."),
     ) -> None:
         """Table-I-style comparison of the strategies of one experiment, read back from MLflow."""
-        cfg = load(config, overrides)
-        from activelo_dist.pipeline.compare import compare as do_compare
+        from activelo_dist.data.outputs import claim_folder
 
-        res = do_compare(tracking_uri or cfg.mlflow_uri(), experiment, out)
+        cfg = load(config, overrides)
+        claim_folder(out, "activelo compare", force=force, files=COMPARE_FILES, accept=["activelo run"])
+        from activelo_dist.pipeline.compare import compare as do_compare
+        from activelo_dist.pipeline.preflight import mlflow_uri_source, require_mlflow
+
+        # an unreachable server fails here in seconds, with one line (not minutes of retries)
+        uri = require_mlflow(tracking_uri, "--tracking-uri") if tracking_uri else \
+            require_mlflow(cfg.mlflow_uri(), mlflow_uri_source(cfg))
+        res = do_compare(uri, experiment, out)
         typer.echo(res["text"])
         typer.echo(json.dumps({k: v for k, v in res.items() if k != "text"}))

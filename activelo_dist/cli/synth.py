@@ -21,6 +21,8 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                                          help="KITTI poses folder (00.txt…10.txt) for presets replaying KITTI "
                                               "(default: data.kitti_poses)."),
         no_ray: bool = typer.Option(False, "--no-ray", help="Generate in this process, without Ray."),
+        force: bool = typer.Option(False, "--force", help="Write into an existing folder holding files "
+                                   "`activelo data synth` did not write."),
         verbose: bool = VerboseOpt,
         config: list[Path] = ConfigOpt,
         overrides: list[str] = SetOpt,
@@ -31,7 +33,10 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         from activelo_dist.data.catalog import read_catalog, summarize_catalog
         from activelo_dist.pipeline.synth_job import generate_pool
 
+        from activelo_dist.data.outputs import claim_folder
+
         cfg = load(config, overrides)
+        claim_folder(out, "activelo data synth", force=force, accept=["activelo run"])
         t0 = time.perf_counter()
         name = preset or cfg.data.synth_preset
         with quiet(out, "synth", verbose, f"synth: generating the '{name}' pool into {out}"):
@@ -55,10 +60,16 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         frames: str = typer.Option("", "--frames", help="Comma-separated frame numbers (default: first and middle scan)."),
         out: Path = typer.Option(..., "--out", "-o", help="Folder for the PNGs."),
         extent: float = typer.Option(50.0, "--extent", help="Half-width of the top-down view (m)."),
+        force: bool = typer.Option(False, "--force", help="Write into an existing folder holding files "
+                                   "`activelo data preview` did not write."),
     ) -> None:
         """Render scans to PNG: top-down view (by class for synthetic data) and range image."""
+        from activelo_dist.data.outputs import check_not_dataset, claim_folder
         from activelo_dist.data.synth.preview import render_preview
         from activelo_dist.errors import ConfigError
+
+        check_not_dataset(out, [root])
+        claim_folder(out, "activelo data preview", force=force)
 
         try:
             frame_list = [int(f) for f in frames.split(",") if f.strip()] if frames else None

@@ -28,7 +28,14 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         from activelo_dist.pipeline.entry import training_ids, training_run_name
         from activelo_dist.pipeline.train import train_model
 
+        from activelo_dist.names import name_problem
+
+        if name and name_problem(name):
+            raise ConfigError(f"--name {name_problem(name)}")
+        from activelo_dist.pipeline.preflight import preflight
+
         cfg = load(config, set_)
+        preflight(cfg)  # storage writable, tracking server reachable: fails in seconds, before any work
         catalog_path = Path(catalog) if catalog else cfg.catalog_path()
         ids = training_ids(catalog_path, sequences)
         if epochs < 1:

@@ -20,6 +20,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from activelo_dist.data.kitti import KittiSequence, check_sequence_id
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError
 
 logger = logging.getLogger(__name__)
@@ -98,7 +99,7 @@ def write_catalog(table: pa.Table, path: str | Path, written_by: str = "activelo
     meta = dict(table.schema.metadata or {})
     meta[b"activelo.written_by"] = written_by.encode()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temp_path(path)
     try:
         pq.write_table(table.replace_schema_metadata(meta), tmp)
         os.replace(tmp, path)
@@ -125,7 +126,7 @@ def write_catalog_shards(table: pa.Table, folder: str | Path, rows_per_shard: in
     paths = []
     for k, start in enumerate(range(0, table.num_rows, rows_per_shard)):
         path = folder / SHARD_PATTERN.format(k)
-        tmp = path.with_name(path.name + ".tmp")
+        tmp = temp_path(path)
         pq.write_table(table.slice(start, rows_per_shard), tmp)
         os.replace(tmp, path)
         paths.append(path)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError
 
 logger = logging.getLogger(__name__)
@@ -187,7 +188,7 @@ def write_scan(root: str | Path, sequence_id: str, frame: int, points: np.ndarra
     """Write ``sequences/<id>/velodyne/NNNNNN.bin`` (float32, columns as given)."""
     path = Path(root) / "sequences" / sequence_id / "velodyne" / f"{int(frame):06d}.bin"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".bin.tmp")
+    tmp = temp_path(path)
     np.ascontiguousarray(points, dtype=np.float32).tofile(tmp)
     os.replace(tmp, path)
     return path
@@ -195,7 +196,7 @@ def write_scan(root: str | Path, sequence_id: str, frame: int, points: np.ndarra
 
 def _atomic_write_text(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = temp_path(path)
     tmp.write_text(text)
     os.replace(tmp, path)
 

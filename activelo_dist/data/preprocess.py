@@ -32,7 +32,6 @@ import hashlib
 import json
 import logging
 import os
-import uuid
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -40,6 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from activelo_dist.data.kitti import check_sequence_id, read_scan
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError, StorageError
 
 if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
@@ -420,13 +420,13 @@ def _rebuild_cache(cache_root, params: dict, point_columns: int) -> ScanCache:
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp = temp_path(path)
     tmp.write_bytes(data)
     os.replace(tmp, path)
 
 
 def _atomic_write_scan(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp = temp_path(path)
     try:
         write_scan_arrays(tmp, arrays)
         os.replace(tmp, path)

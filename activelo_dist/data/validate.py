@@ -32,6 +32,7 @@ import pyarrow as pa
 
 from activelo_dist.data.catalog import validate_catalog
 from activelo_dist.data.kitti import KittiSequence, load_calib_tr, load_poses_file, load_times, read_scan
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError
 
 logger = logging.getLogger(__name__)
@@ -276,7 +277,7 @@ def write_quarantine_report(report: list[dict], path: str | Path) -> str:
         return spath
     local = Path(spath.removeprefix("file://"))
     local.parent.mkdir(parents=True, exist_ok=True)
-    tmp = local.with_name(local.name + f".{os.getpid()}.tmp")
+    tmp = temp_path(local)
     tmp.write_text(text)
     os.replace(tmp, local)
     return str(local)

@@ -24,6 +24,7 @@ import torch
 
 from activelo_dist.core.se3 import integrate_relative
 from activelo_dist.data.kitti import KittiSequence, write_kitti_poses  # noqa: F401  (re-export)
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache
 from activelo_dist.errors import DataError, StorageError
 from activelo_dist.model.net import OdometryNet
@@ -101,7 +102,7 @@ def export_checkpoint(path: str | Path, out: str | Path, extra: dict | None = No
         keep["about"] = plain_metadata(dict(extra))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
+    tmp = temp_path(out)
     torch.save(keep, tmp)
     tmp.replace(out)
     return out

@@ -32,6 +32,7 @@ import pyarrow.compute as pc
 from activelo_dist.config import Config, config_to_dict, write_config
 from activelo_dist.core.ais import cost_full, cost_remain, cost_train
 from activelo_dist.data.catalog import Catalog, read_catalog
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ConfigError, StorageError
 from activelo_dist.pipeline.progress import PROGRESS_FILE, ProgressWriter
 from activelo_dist.pipeline.strategies import get_strategy
@@ -118,7 +119,7 @@ class RunState:
 
 def save_state(state: RunState, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp = temp_path(path)
     tmp.write_text(json.dumps(state.to_json(), indent=1, default=float))
     os.replace(tmp, path)
 
@@ -256,7 +257,7 @@ class ActiveLoop:
                               run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
             if cfg.strategy.share_training:
                 shared.parent.mkdir(parents=True, exist_ok=True)
-                tmp = shared.with_name(shared.name + ".tmp")
+                tmp = temp_path(shared)
                 tmp.write_text(json.dumps(res.to_json(), default=float))
                 os.replace(tmp, shared)
             reused = False

@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 
 from activelo_dist.data.features_io import FeatureParams, sequence_features
 from activelo_dist.data.kitti import sequence_fingerprint
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ActiveLOError, DataError
 
 if TYPE_CHECKING:  # Ray workers import this module; the config comes from the caller
@@ -185,7 +186,7 @@ def compute_features_to_file(catalog: pa.Table, params: FeatureParams | dict | N
     cols = list(columns or DRIVER_COLUMNS)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temp_path(path)
     t0 = time.perf_counter()
     n = catalog.num_rows
     if n == 0:
@@ -261,7 +262,7 @@ def rewrite_features(path: str | Path, key: str, columns: dict[str, np.ndarray],
     for k, v in columns.items():
         if len(v) != n:
             raise ActiveLOError(f"{path}: column {k} has {len(v)} values for {n} rows")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temp_path(path)
     off = 0
     try:
         with pq.ParquetWriter(tmp, schema) as writer:

@@ -151,6 +151,18 @@ def check_mlflow(uri: str, timeout_s: float = HTTP_TIMEOUT_S) -> str | None:
     return None
 
 
+def require_mlflow(uri: str, source: str) -> str:
+    """``uri`` (user info moved to MLflow's environment: ``credentials.use_uri``) if it answers
+    within HTTP_TIMEOUT_S, else ONE StorageError naming it and ``source``."""
+    from activelo_dist.credentials import use_uri
+
+    uri = use_uri(uri)
+    why = check_mlflow(uri)
+    if why:
+        raise StorageError(redact(f"MLflow tracking URI {uri!r} (from {source}) is not usable: {why}"))
+    return uri
+
+
 # ---------------------------------------------------------------------------------------------
 # entry
 # ---------------------------------------------------------------------------------------------

@@ -12,8 +12,9 @@ from __future__ import annotations
 import json
 import os
 import time
-import uuid
 from pathlib import Path
+
+from activelo_dist.data.outputs import temp_path
 
 PROGRESS_FILE = "progress.json"
 
@@ -28,7 +29,7 @@ class ProgressWriter:
     def update(self, **fields) -> None:
         self.state.update(fields)
         self.state["t"] = time.time()
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:6]}.tmp")
+        tmp = temp_path(self.path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             tmp.write_text(json.dumps(self.state, default=str))

@@ -29,6 +29,7 @@ import ray
 
 from activelo_dist.config import Config
 from activelo_dist.core.ais import sequence_score
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
 
@@ -149,7 +150,7 @@ def _empty_scores() -> pa.Table:
 def write_scores(table: pa.Table, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = temp_path(path)
     pq.write_table(table, tmp)
     os.replace(tmp, path)
     return path

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from activelo_dist.config import Config, TrainConfig
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
 from activelo_dist.errors import DataError, StorageError
 from activelo_dist.model.augment import augment_source, perturb
@@ -91,7 +92,7 @@ def train_step(model, optimizer, batch: dict, lp: LossParams, aug: dict | None =
 def save_checkpoint(directory: str | Path, model, optimizer, net_params: NetParams, pre: dict, global_epoch: int, history: list) -> Path:
     module = model.module if hasattr(model, "module") else model
     path = Path(directory) / CHECKPOINT_FILE
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = temp_path(path)
     torch.save(
         {
             "model_state": module.state_dict(),

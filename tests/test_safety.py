@@ -1,0 +1,213 @@
+"""Nothing lost, nothing leaked: ground truth never overwritten, no secret on disk, one writer per
+storage root, authenticated MLflow, and one line for every failure.
+
+Real parts: files on disk, the `activelo` CLI in a subprocess, a local HTTP server on 127.0.0.1
+that checks the Authorization header, real YAML files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from activelo_dist.errors import ConfigError, DataError, StorageError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cli(*args, env=None, timeout=300, cwd=None, input=None):
+    e = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "ACTIVELO_MLFLOW"))}
+    e["PYTHONPATH"] = str(REPO) + os.pathsep + e.get("PYTHONPATH", "")
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "activelo_dist", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=e, cwd=cwd, input=input)
+
+
+def one_error_line(r) -> str:
+    """The CLI failed with exit 1 and exactly one line on stderr starting 'error:' (no traceback)."""
+    assert r.returncode == 1, (r.returncode, r.stdout[-2000:], r.stderr[-2000:])
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
+    return errors[0]
+
+
+def copy_pool(src_catalog: Path, dst: Path) -> Path:
+    """A private copy of the tiny pool (files and a catalog pointing at them) a test may damage."""
+    import shutil
+
+    import pyarrow as pa
+
+    from activelo_dist.data.catalog import read_catalog, write_catalog
+
+    shutil.copytree(src_catalog.parent, dst)
+    t = read_catalog(src_catalog)
+    t = t.set_column(t.column_names.index("root"), "root", pa.array([str(dst)] * t.num_rows))
+    return write_catalog(t, dst / "catalog.parquet")
+
+
+def tree_bytes(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+# ---------------------------------------------------------------------------------------------
+# inputs are never outputs
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("command", [["baseline", "--method", "icp-po2po"], ["evaluate", "--checkpoint", "CKPT"]])
+def test_poses_out_into_the_dataset_is_refused_and_ground_truth_kept(tiny_pool, tmp_path, command):
+    cat = copy_pool(tiny_pool, tmp_path / "pool")
+    before = tree_bytes(tmp_path / "pool" / "poses")
+    command = [str(REPO / "models" / "synthetic-benchmark.pt") if a == "CKPT" else a for a in command]
+    for target in (tmp_path / "pool" / "poses", tmp_path / "pool" / "sequences" / "x"):
+        r = cli(*command, "--catalog", cat, "--poses-out", target, "--out", tmp_path / "r.json", "--force",
+                "--set", f"storage.root={tmp_path / 'root'}")
+        msg = one_error_line(r)
+        assert "dataset root" in msg and str(tmp_path / "pool") in msg, msg
+    assert tree_bytes(tmp_path / "pool" / "poses") == before
+
+
+def test_itss_out_onto_a_ground_truth_file_is_refused_even_with_force(tiny_pool, tmp_path):
+    cat = copy_pool(tiny_pool, tmp_path / "pool")
+    gt = sorted((tmp_path / "pool" / "poses").glob("*.txt"))[0]
+    before = gt.read_bytes()
+    msg = one_error_line(cli("itss", "--catalog", cat, "--u", "1", "--out", gt, "--force",
+                             "--set", f"storage.root={tmp_path / 'root'}"))
+    assert "dataset root" in msg and "--force does not override" in msg
+    assert gt.read_bytes() == before
+
+
+def test_poses_out_that_is_a_file_fails_before_any_work(tiny_pool, tmp_path):
+    cat = copy_pool(tiny_pool, tmp_path / "pool")
+    f = tmp_path / "notes.txt"
+    f.write_text("mine")
+    t0 = time.perf_counter()
+    msg = one_error_line(cli("baseline", "--method", "icp-po2po", "--catalog", cat, "--poses-out", f,
+                             "--out", tmp_path / "r.json", "--set", f"storage.root={tmp_path / 'root'}"))
+    assert "--poses-out" in msg and "not a folder" in msg
+    assert f.read_text() == "mine" and not (tmp_path / "r.json").exists()
+    assert time.perf_counter() - t0 < 60
+
+
+def test_temporary_files_never_follow_a_planted_symlink(tmp_path):
+    from activelo_dist.data.kitti import write_poses_file
+    from activelo_dist.data.outputs import atomic_write_text
+
+    victim = tmp_path / "elsewhere.txt"
+    victim.write_text("precious\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("04.txt", "a.json"):  # the old fixed names were <name>.tmp and .<name>.tmp
+        (out / f"{name}.tmp").symlink_to(victim)
+        (out / f".{name}.tmp").symlink_to(victim)
+    write_poses_file(out / "04.txt", np.tile(np.eye(4), (3, 1, 1)))
+    atomic_write_text(out / "a.json", "{}")
+    assert victim.read_text() == "precious\n"
+    assert len((out / "04.txt").read_text().splitlines()) == 3 and (out / "a.json").read_text() == "{}"
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp") and not p.is_symlink()]  # none left behind
+
+
+def test_commands_writing_into_a_folder_keep_the_users_files(tmp_path):
+    # data synth: a folder holding the user's catalog and poses
+    pool = tmp_path / "mine"
+    (pool / "poses").mkdir(parents=True)
+    (pool / "poses" / "00.txt").write_text("user's poses\n")
+    (pool / "catalog.parquet").write_bytes(b"user's catalog")
+    msg = one_error_line(cli("data", "synth", "--preset", "tiny", "--out", pool, "--no-ray"))
+    assert "--force" in msg and "did not write" in msg
+    assert (pool / "poses" / "00.txt").read_text() == "user's poses\n"
+    assert (pool / "catalog.parquet").read_bytes() == b"user's catalog"
+    # compare: a folder holding the user's table.md / table.json (fails on them before reading MLflow)
+    cmp_dir = tmp_path / "cmp"
+    cmp_dir.mkdir()
+    (cmp_dir / "table.md").write_text("my table")
+    (cmp_dir / "table.json").write_text('{"mine": 1}')
+    msg = one_error_line(cli("compare", "--experiment", "x", "--out", cmp_dir,
+                             "--set", f"storage.root={tmp_path / 'root'}"))
+    assert "table" in msg and "--force" in msg
+    assert (cmp_dir / "table.md").read_text() == "my table"
+    # data preview: a folder of the user's files
+    prev = tmp_path / "prev"
+    prev.mkdir()
+    (prev / "holiday.png").write_bytes(b"png")
+    msg = one_error_line(cli("data", "preview", str(tmp_path), "--sequence", "00", "--out", prev))
+    assert "holiday.png" in msg and "--force" in msg
+
+
+def test_claim_folder_lets_the_same_command_write_again(tmp_path):
+    from activelo_dist.data.outputs import claim_folder
+
+    d = tmp_path / "d"
+    claim_folder(d, "activelo data preview")
+    (d / "a.png").write_bytes(b"x")
+    claim_folder(d, "activelo data preview")  # its own files: no --force needed
+    with pytest.raises(StorageError, match="did not write"):
+        claim_folder(d, "activelo compare", files=["a.png"])
+    claim_folder(d, "activelo compare", files=["a.png"], force=True)
+
+
+def test_names_that_become_folders_are_checked_like_sequence_ids(tmp_path):
+    from activelo_dist.config import load_config
+
+    for bad in ("../../x", "a/b", "..", ""):
+        with pytest.raises(ConfigError, match="tracking.experiment"):
+            load_config(None, [f"tracking.experiment={bad}"])
+    assert load_config(None, ["tracking.experiment=bench_2.v1"]).tracking.experiment == "bench_2.v1"
+    msg = one_error_line(cli("train", "--epochs", "1", "--name", "../../x", "--set", f"storage.root={tmp_path / 'r'}"))
+    assert "--name" in msg and "'../../x'" in msg
+    assert not (tmp_path / "x").exists() and not (tmp_path.parent / "x").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# config files and values
+# ---------------------------------------------------------------------------------------------
+def test_nested_aliases_are_refused_at_once(tmp_path):
+    lines = ['a0: &a0 ["x", "x", "x", "x", "x", "x", "x", "x", "x", "x"]']
+    for i in range(1, 10):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(lines) + "\ntrain:\n  lr: *a9\n")
+    t0 = time.perf_counter()
+    msg = one_error_line(cli("train", "--epochs", "1", "--config", bomb))
+    assert time.perf_counter() - t0 < 30
+    assert str(bomb) in msg and "alias" in msg and "line 2" in msg
+
+
+def test_duplicate_keys_are_refused_and_an_empty_file_warns(tmp_path, caplog):
+    from activelo_dist.config import load_config
+
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("train:\n  lr: 0.1\n  epochs_x: 1\ntrain:\n  lr: 0.2\n")
+    with pytest.raises(ConfigError, match=r"dup.yaml: line 4 key 'train' given twice \(first on line 1\)"):
+        load_config(dup)
+    inner = tmp_path / "inner.yaml"
+    inner.write_text("train:\n  lr: 0.1\n  lr: 0.2\n")
+    with pytest.raises(ConfigError, match="key 'lr' given twice"):
+        load_config(inner)
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("# nothing here\n")
+    with caplog.at_level("WARNING"):
+        load_config(empty)
+    assert any("empty.yaml" in r.getMessage() and "sets nothing" in r.getMessage() for r in caplog.records)
+
+
+def test_out_of_range_numbers_fail_with_one_line(tmp_path):
+    from activelo_dist.config import load_config
+
+    for item, key in [("train.lr=.inf", "train.lr"), ("train.lr=.nan", "train.lr"), ("ais.srl_weight=-.inf", "ais"),
+                      ("itss.lambdas=[1, 1, 1, 1, .inf]", "itss.lambdas"), ("train.seed=" + "9" * 20, "train.seed")]:
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            load_config(None, [item])
+    big = "9" * 5000
+    msg = one_error_line(cli("itss", "--out", tmp_path / "s.json", "--set", f"itss.u={big}"))
+    assert "itss.u" in msg and len(msg) < 300
+    y = tmp_path / "big.yaml"
+    y.write_text(f"itss:\n  u: {big}\n")
+    msg = one_error_line(cli("itss", "--out", tmp_path / "s.json", "--config", y))
+    assert "big.yaml" in msg and "line 2" in msg and len(msg) < 300

@@ -211,3 +211,62 @@ def test_out_of_range_numbers_fail_with_one_line(tmp_path):
     y.write_text(f"itss:\n  u: {big}\n")
     msg = one_error_line(cli("itss", "--out", tmp_path / "s.json", "--config", y))
     assert "big.yaml" in msg and "line 2" in msg and len(msg) < 300
+
+
+# ---------------------------------------------------------------------------------------------
+# one writer per storage root
+# ---------------------------------------------------------------------------------------------
+_HOLDER = """
+import sys, time
+from activelo_dist.pipeline.lock import hold_root
+hold_root(sys.argv[1], "activelo run")
+print("held", flush=True)
+time.sleep(float(sys.argv[2]))
+"""
+
+
+def _holder(root: Path, seconds: float):
+    e = {**os.environ, "PYTHONPATH": str(REPO)}
+    p = subprocess.Popen([sys.executable, "-c", _HOLDER, str(root), str(seconds)], stdout=subprocess.PIPE, text=True,
+                         env=e)
+    assert p.stdout is not None and p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_a_second_run_on_the_same_storage_root_is_refused_naming_the_holder(tmp_path):
+    root = tmp_path / "root"
+    p = _holder(root, 120)
+    try:
+        t0 = time.perf_counter()
+        msg = one_error_line(cli("run", "--set", f"storage.root={root}", "--set", "tracking.enabled=false"))
+        assert f"pid {p.pid}" in msg and "in use by another activelo process" in msg and "activelo run" in msg
+        assert time.perf_counter() - t0 < 60
+        msg = one_error_line(cli("train", "--epochs", "1", "--set", f"storage.root={root}",
+                                 "--set", "tracking.enabled=false"))
+        assert f"pid {p.pid}" in msg
+    finally:
+        p.kill()
+        p.wait()
+    assert not (root / "pool").exists()  # the refused run did no work
+
+
+def test_a_lock_left_by_a_dead_process_is_taken_over_with_a_line(tmp_path, caplog):
+    from activelo_dist.pipeline.lock import hold_root, release_root
+
+    root = tmp_path / "root"
+    p = _holder(root, 120)
+    p.kill()  # SIGKILL: no clean-up ran, its record stays in the lock file
+    p.wait()
+    assert json.loads((root / ".activelo.lock").read_text())["pid"] == p.pid
+    with caplog.at_level("WARNING"):
+        hold_root(root, "activelo run")
+    try:
+        assert any(f"took over the lock left by pid {p.pid}" in r.getMessage() and "no longer running" in r.getMessage()
+                   for r in caplog.records)
+        assert json.loads((root / ".activelo.lock").read_text())["pid"] == os.getpid()
+    finally:
+        release_root(root)
+    # a holder that ends normally leaves no record: the next one takes the lock silently
+    p = _holder(root, 0)
+    p.wait()
+    assert (root / ".activelo.lock").read_text() == ""

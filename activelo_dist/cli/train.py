@@ -36,6 +36,9 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
 
         cfg = load(config, set_)
         preflight(cfg)  # storage writable, tracking server reachable: fails in seconds, before any work
+        from activelo_dist.pipeline.lock import hold_root
+
+        hold_root(cfg.root_path(), "activelo train")  # one writer per storage root
         catalog_path = Path(catalog) if catalog else cfg.catalog_path()
         ids = training_ids(catalog_path, sequences)
         if epochs < 1:

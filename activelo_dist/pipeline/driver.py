@@ -641,6 +641,9 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
             "set storage.root to that path (see docs/cluster.md)"
         )
     preflight(cfg)
+    from activelo_dist.pipeline.lock import hold_root
+
+    hold_root(cfg.root_path(), "activelo run")  # one writer per storage root, before any work
     init_ray(cfg.ray)
     cfg.root_path().mkdir(parents=True, exist_ok=True)
     actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)

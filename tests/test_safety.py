@@ -270,3 +270,140 @@ def test_a_lock_left_by_a_dead_process_is_taken_over_with_a_line(tmp_path, caplo
     p = _holder(root, 0)
     p.wait()
     assert (root / ".activelo.lock").read_text() == ""
+
+
+# ---------------------------------------------------------------------------------------------
+# credentials and tracking servers
+# ---------------------------------------------------------------------------------------------
+SECRET_USER, SECRET_PW = "alice", "s/e@c:r%t"  # every character the issue names
+
+
+class _AuthServer:
+    """An MLflow-like /health endpoint on 127.0.0.1 that answers 200 only with the right Basic header."""
+
+    def __init__(self, user: str, pw: str):
+        import base64
+        import http.server
+        import threading
+
+        want = "Basic " + base64.b64encode(f"{user}:{pw}".encode()).decode()
+        seen = self.seen = []
+
+        class H(http.server.BaseHTTPRequestHandler):
+            def do_GET(self):  # noqa: N802
+                seen.append(self.headers.get("Authorization"))
+                ok = self.headers.get("Authorization") == want
+                self.send_response(200 if ok else 401)
+                self.end_headers()
+                self.wfile.write(b"OK" if ok else b"denied")
+
+            def log_message(self, *a):
+                pass
+
+        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), H)
+        self.port = self.httpd.server_address[1]
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    def close(self):
+        self.httpd.shutdown()
+
+
+@pytest.fixture
+def auth_server():
+    s = _AuthServer(SECRET_USER, SECRET_PW)
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def clean_mlflow_env(monkeypatch):
+    for k in list(os.environ):
+        if k.startswith("MLFLOW_") or k == "ACTIVELO_MLFLOW_URI":
+            monkeypatch.delenv(k)
+    yield monkeypatch
+    for k in list(os.environ):
+        if k.startswith("MLFLOW_"):
+            os.environ.pop(k)
+
+
+def test_preflight_accepts_an_authenticated_server_with_userinfo_or_mlflow_variables(auth_server, clean_mlflow_env,
+                                                                                    tmp_path):
+    from urllib.parse import quote
+
+    from activelo_dist.config import load_config
+    from activelo_dist.pipeline.preflight import preflight
+
+    raw = f"http://{SECRET_USER}:{SECRET_PW}@127.0.0.1:{auth_server.port}/"
+    enc = f"http://{SECRET_USER}:{quote(SECRET_PW, safe='')}@127.0.0.1:{auth_server.port}/"
+    for uri in (raw, enc):
+        for k in ("MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD"):
+            os.environ.pop(k, None)
+        clean_mlflow_env.setenv("ACTIVELO_MLFLOW_URI", uri)
+        cfg = load_config(None, [f"storage.root={tmp_path}"])
+        preflight(cfg)  # no error: the server saw the right header
+        assert cfg.mlflow_uri() == f"http://127.0.0.1:{auth_server.port}/"
+    # MLflow's own variables
+    clean_mlflow_env.setenv("ACTIVELO_MLFLOW_URI", f"http://127.0.0.1:{auth_server.port}/")
+    clean_mlflow_env.setenv("MLFLOW_TRACKING_USERNAME", SECRET_USER)
+    clean_mlflow_env.setenv("MLFLOW_TRACKING_PASSWORD", SECRET_PW)
+    preflight(load_config(None, [f"storage.root={tmp_path}"]))
+    clean_mlflow_env.setenv("MLFLOW_TRACKING_PASSWORD", "wrong")
+    with pytest.raises(StorageError, match="HTTP 401"):
+        preflight(load_config(None, [f"storage.root={tmp_path}"]))
+
+
+def test_secrets_with_special_characters_are_masked_and_never_written(auth_server, clean_mlflow_env, tmp_path):
+    from activelo_dist.config import flat_params, load_config, write_config
+    from activelo_dist.redact import redact
+
+    for pw in (SECRET_PW, "p@ss", "a/b", "x:y", "100%", "@/:%"):
+        uri = f"https://{SECRET_USER}:{pw}@mlflow.example.org:5000/path"
+        out = redact(f"error: cannot reach {uri} (timeout); also '{uri}'")
+        assert pw not in out.replace(SECRET_USER, "") and "mlflow.example.org:5000/path" in out, out
+    uri = f"http://{SECRET_USER}:{SECRET_PW}@127.0.0.1:{auth_server.port}/"
+    cfg = load_config(None, [f"storage.root={tmp_path}", f"storage.mlflow_uri={uri}"])
+    write_config(cfg, tmp_path / "config.yaml")
+    assert SECRET_PW not in (tmp_path / "config.yaml").read_text()
+    assert not [v for v in flat_params(cfg).values() if SECRET_PW in str(v)]
+    # the CLI: a refused password is named by its URI with the secret masked, on one line, and not in any log
+    bad = f"http://{SECRET_USER}:{SECRET_PW}x@127.0.0.1:{auth_server.port}/"
+    r = cli("itss", "--out", tmp_path / "s.json", "--set", f"storage.root={tmp_path / 'r'}",
+            env={"ACTIVELO_MLFLOW_URI": bad})
+    msg = one_error_line(r)
+    assert "HTTP 401" in msg and SECRET_PW not in r.stderr + r.stdout
+    for f in (tmp_path / "r").rglob("*"):
+        if f.is_file():
+            assert SECRET_PW.encode() not in f.read_bytes(), f
+
+
+def _black_hole():
+    """A listening socket on 127.0.0.1 that accepts and never answers (a hung server)."""
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(16)
+    return s
+
+
+@pytest.mark.parametrize("command", [["compare", "--experiment", "x", "--out", "OUT", "--tracking-uri", "URI"],
+                                     ["train", "--epochs", "1"], ["itss", "--out", "OUT/s.json"]])
+def test_an_unreachable_tracking_server_fails_fast_with_one_line(tmp_path, command):
+    import socket
+
+    hole = _black_hole()
+    closed = socket.socket()
+    closed.bind(("127.0.0.1", 0))
+    closed_port = closed.getsockname()[1]
+    closed.close()  # nothing listens there: connection refused
+    try:
+        for uri in (f"http://127.0.0.1:{hole.getsockname()[1]}/", f"http://u:pw@127.0.0.1:{closed_port}/"):
+            args = [str(tmp_path / "out") if a == "OUT" else uri if a == "URI" else a.replace("OUT", str(tmp_path))
+                    for a in command]
+            t0 = time.perf_counter()
+            r = cli(*args, "--set", f"storage.root={tmp_path / 'r'}", env={"ACTIVELO_MLFLOW_URI": uri})
+            took = time.perf_counter() - t0
+            msg = one_error_line(r)
+            assert "MLflow tracking URI" in msg and "pw" not in msg.replace("pw@", "") and took < 20, (took, msg)
+    finally:
+        hole.close()

@@ -407,3 +407,52 @@ def test_an_unreachable_tracking_server_fails_fast_with_one_line(tmp_path, comma
             assert "MLflow tracking URI" in msg and "pw" not in msg.replace("pw@", "") and took < 20, (took, msg)
     finally:
         hole.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# files read as scans
+# ---------------------------------------------------------------------------------------------
+def test_unrecognised_files_in_a_velodyne_folder_are_listed_and_fail_strict(tiny_pool, tmp_path):
+    cat = copy_pool(tiny_pool, tmp_path / "pool")
+    velo = sorted((tmp_path / "pool" / "sequences").iterdir())[0] / "velodyne"
+    (velo / "abc.bin").write_bytes(b"\0" * 16)
+    (velo / "000004.BIN").write_bytes(b"\0" * 16)
+    r = cli("data", "validate", cat)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "abc.bin" in r.stdout and "000004.BIN" in r.stdout and "unrecognised" in r.stdout
+    r = cli("data", "validate", cat, "--strict")
+    assert r.returncode == 1 and "abc.bin" in r.stdout, (r.stdout, r.stderr[-2000:])
+
+
+def test_a_fifo_or_an_outside_symlink_is_not_read_as_a_scan(tiny_pool, tmp_path, monkeypatch):
+    from activelo_dist.data.kitti import KittiSequence, read_scan
+
+    cat = copy_pool(tiny_pool, tmp_path / "pool")
+    seq_dir = sorted((tmp_path / "pool" / "sequences").iterdir())[0]
+    scan = seq_dir / "velodyne" / "000001.bin"
+    outside = tmp_path / "outside.bin"
+    outside.write_bytes(scan.read_bytes())
+    scan.unlink()
+    os.mkfifo(scan)
+    with pytest.raises(DataError, match="not a regular file .a FIFO."):
+        read_scan(scan)
+    r = cli("data", "validate", cat, timeout=60)
+    assert r.returncode == 1 and "a FIFO" in r.stdout, r.stdout
+    t0 = time.perf_counter()
+    r = cli("baseline", "--method", "icp-po2po", "--catalog", cat, "--out", tmp_path / "b.json",
+            "--set", f"storage.root={tmp_path / 'root'}", "--set", "evaluation.parallel=local",
+            "--set", "evaluation.plots=false", timeout=120)
+    assert time.perf_counter() - t0 < 120 and "a FIFO" in r.stderr + r.stdout, r.stderr[-2000:]
+    # a symlink leaving the root: refused unless ACTIVELO_ALLOW_SYMLINKS=1
+    scan.unlink()
+    scan.symlink_to(outside)
+    seq = KittiSequence(tmp_path / "pool", seq_dir.name)
+    with pytest.raises(DataError, match="outside the dataset root"):
+        seq.load_scan(1)
+    monkeypatch.setenv("ACTIVELO_ALLOW_SYMLINKS", "1")
+    assert len(seq.load_scan(1)) > 0
+    monkeypatch.delenv("ACTIVELO_ALLOW_SYMLINKS")
+    scan.unlink()
+    (seq_dir / "velodyne" / "inside.dat").write_bytes(outside.read_bytes())
+    scan.symlink_to(seq_dir / "velodyne" / "inside.dat")  # a link within the root is fine
+    assert len(seq.load_scan(1)) > 0

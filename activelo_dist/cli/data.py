@@ -15,6 +15,9 @@ def _validate(table, source: str, point_columns: int, scans: str, strict: bool, 
 
     res = validate_catalog_sequences(table, point_columns, scans, strict=strict)  # type: ignore[arg-type]
     for r in res["sequences"]:
+        for note in r["problems"] + r["notes"]:
+            if "unrecognised file" in note and note != (r["problems"] or [""])[0]:  # always listed
+                typer.echo(f"{'BAD' if strict else 'note'} {r['sequence_id']}: {note}")
         if not r["ok"]:
             more = f" (+{len(r['problems']) - 1} more)" if len(r["problems"]) > 1 else ""
             typer.echo(f"BAD {r['sequence_id']}: {r['problems'][0]}{more}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import stat
 import re
 from collections.abc import Iterable, Iterator
 from functools import cached_property
@@ -154,11 +155,14 @@ def read_scan(path: str | Path, point_columns: int = 4) -> np.ndarray:
     """
     path = Path(path)
     try:
-        size = path.stat().st_size
+        st = path.stat()
     except FileNotFoundError:
         raise DataError(f"{path}: scan file not found") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read scan ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):  # a FIFO would block the reader forever, a device never ends
+        raise DataError(f"{path}: not a regular file ({_file_kind(st.st_mode)}); only regular files are read as scans")
+    size = st.st_size
     point_bytes = 4 * point_columns
     if size % point_bytes:
         raise DataError(
@@ -182,6 +186,27 @@ def read_scan(path: str | Path, point_columns: int = 4) -> np.ndarray:
         raise DataError(f"{path}: point {i} has coordinate {float(np.abs(pts[i, :3]).max()):.3g} m, out of range "
                         f"(|x|, |y|, |z| <= {MAX_POINT_COORD_M:.0e} m); {int(big.sum())} such point(s)")
     return pts
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+ALLOW_SYMLINKS_ENV = "ACTIVELO_ALLOW_SYMLINKS"
+
+
+def check_within_root(path: Path, root: Path) -> None:
+    """A symlinked input must stay inside its dataset root, unless ACTIVELO_ALLOW_SYMLINKS=1."""
+    if not path.is_symlink() or os.environ.get(ALLOW_SYMLINKS_ENV) == "1":
+        return
+    target, base = path.resolve(), root.resolve()
+    if target != base and base not in target.parents:
+        raise DataError(f"{path}: symlink to {target}, outside the dataset root {base}; copy the file in, "
+                        f"or set {ALLOW_SYMLINKS_ENV}=1 to follow links out of the root")
 
 
 def write_scan(root: str | Path, sequence_id: str, frame: int, points: np.ndarray) -> Path:
@@ -303,6 +328,7 @@ class KittiSequence:
             raise DataError(f"{self.velodyne_dir}: cannot list scans ({exc.strerror or exc})") from None
         by_frame: dict[int, str] = {}
         loose: list[tuple[str, int]] = []  # (file name, frame) of names that are not six digits
+        self._unrecognised = [n for n in names if not _LOOSE_SCAN_RE.match(n)]  # abc.bin, 000004.BIN, notes.txt
         for name in names:
             m = _LOOSE_SCAN_RE.match(name)
             if not m:
@@ -339,7 +365,14 @@ class KittiSequence:
         """``[M, point_columns] float32`` finite points of one frame."""
         if frame >= self.n_poses:
             raise DataError(f"{self.scan_path(frame)}: frame {frame} has no pose ({self.poses_path} has {self.n_poses} poses)")
+        check_within_root(self.scan_path(frame), self.root)
         return read_scan(self.scan_path(frame), self.point_columns)
+
+    @property
+    def unrecognised_files(self) -> list[str]:
+        """Names in the velodyne folder that are no scan name (``abc.bin``, ``000004.BIN``, notes)."""
+        _ = self.scan_frames
+        return list(self._unrecognised)
 
     def iter_scans(self, frames: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
         for f in self.scan_frames if frames is None else frames:

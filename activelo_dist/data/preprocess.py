@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from activelo_dist.data.kitti import check_sequence_id, read_scan
+from activelo_dist.data.kitti import check_sequence_id, check_within_root, read_scan
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError, StorageError
 
@@ -362,6 +362,7 @@ class ScanCache:
         """The preprocessed scan, computed (no cache). ``dense=False``: without the dense target, at
         a fraction of the cost; its sample (xyz, normals, planarity) is exactly that of the full one."""
         src = scan_file(root, sequence_id, frame)
+        check_within_root(src, Path(root))
         pts = read_scan(src, self.point_columns)
         kw = {**self.params.to_dict(), "seed": frame_seed(self.params.seed, sequence_id, frame)}
         if not dense:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -31,7 +32,14 @@ import numpy as np
 import pyarrow as pa
 
 from activelo_dist.data.catalog import validate_catalog
-from activelo_dist.data.kitti import KittiSequence, load_calib_tr, load_poses_file, load_times, read_scan
+from activelo_dist.data.kitti import (
+    KittiSequence,
+    check_within_root,
+    load_calib_tr,
+    load_poses_file,
+    load_times,
+    read_scan,
+)
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError
 
@@ -75,9 +83,20 @@ def _check_scans(seq: KittiSequence, check_scans: ScanCheck, sample_size: int, r
     for f in frames:
         path = seq.scan_path(int(f))
         try:
-            size = path.stat().st_size
+            st = path.stat()
+            size = st.st_size
+            check_within_root(path, seq.root)
         except OSError as exc:
             scan_problems.append(f"{path}: cannot read scan ({exc.strerror or exc})")
+            continue
+        except DataError as exc:  # a symlink out of the root
+            scan_problems.append(str(exc))
+            continue
+        if not stat.S_ISREG(st.st_mode):  # the reader's own message (a FIFO, a device, a socket)
+            try:
+                read_scan(path, seq.point_columns)
+            except DataError as exc:
+                scan_problems.append(str(exc))
             continue
         if size == 0:
             scan_problems.append(f"{path}: empty scan file (0 bytes)")
@@ -98,6 +117,11 @@ def _check_scans(seq: KittiSequence, check_scans: ScanCheck, sample_size: int, r
         n_total = size // point_bytes
         if len(pts) < n_total:
             rep.notes.append(f"{path}: {n_total - len(pts)} of {n_total} points are NaN/inf (dropped when read)")
+    if seq.unrecognised_files:  # listed (notes), an error under --strict
+        names = seq.unrecognised_files
+        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        rep.notes.append(f"{seq.velodyne_dir}: {len(names)} unrecognised file(s) not read as scans "
+                         f"(scans are NNNNNN.bin): {shown}")
     rep.problems.extend(scan_problems[:MAX_SCAN_PROBLEMS])
     if len(scan_problems) > MAX_SCAN_PROBLEMS:
         rep.problems.append(

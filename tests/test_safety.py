@@ -456,3 +456,33 @@ def test_a_fifo_or_an_outside_symlink_is_not_read_as_a_scan(tiny_pool, tmp_path,
     (seq_dir / "velodyne" / "inside.dat").write_bytes(outside.read_bytes())
     scan.symlink_to(seq_dir / "velodyne" / "inside.dat")  # a link within the root is fine
     assert len(seq.load_scan(1)) > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# a bad checkpoint fails before any work
+# ---------------------------------------------------------------------------------------------
+def test_a_malformed_checkpoint_fails_up_front_with_one_line(tiny_pool, tmp_path):
+    import torch
+
+    good = torch.load(REPO / "models" / "synthetic-benchmark.pt", weights_only=True)
+    k0 = next(iter(good["model_state"]))
+    broken = {
+        "shape": {**good, "model_state": {**good["model_state"], k0: torch.zeros(3, 3)}},
+        "config": {**good, "model_config": {**good["model_config"], "feature_dim": 32}},
+        "nan": {**good, "model_state": {**good["model_state"], k0: torch.full_like(good["model_state"][k0], float("nan"))}},
+        "junk": {**good, "model_config": {**good["model_config"], "levels": "two"}},
+    }
+    from activelo_dist.model.infer import verify_checkpoint
+
+    for name, ckpt in broken.items():
+        path = tmp_path / f"{name}.pt"
+        torch.save(ckpt, path)
+        with pytest.raises(StorageError, match=str(path)):
+            verify_checkpoint(path)
+    for name in ("shape", "nan"):  # the command: one line, before any work
+        path = tmp_path / f"{name}.pt"
+        r = cli("evaluate", "--checkpoint", path, "--catalog", tiny_pool, "--out", tmp_path / f"{name}.json",
+                "--set", f"storage.root={tmp_path / 'root'}")
+        msg = one_error_line(r)
+        assert str(path) in msg and "failed:" not in r.stderr, (name, r.stderr[-1500:])
+        assert not (tmp_path / f"{name}.json").exists() and not (tmp_path / f"{name}_poses").exists()

@@ -108,6 +108,50 @@ def export_checkpoint(path: str | Path, out: str | Path, extra: dict | None = No
     return out
 
 
+def verify_checkpoint(path: str | Path) -> dict:
+    """Check a checkpoint once, before any work: it loads (``read_checkpoint``), its model config
+    builds a net, its weights fit that net (names and shapes), and a forward pass on a tiny input
+    gives finite poses. StorageError naming the file and what was wrong; the checkpoint dict if fine."""
+    ckpt = read_checkpoint(path)
+    f = checkpoint_file(path)
+    cfg = ckpt["model_config"]
+    if not isinstance(cfg, dict):
+        raise StorageError(f"{f}: model_config is a {type(cfg).__name__}, expected a mapping of net settings")
+    try:
+        model = OdometryNet(**cfg)
+    except Exception as exc:  # noqa: BLE001  unknown keys, wrong kinds, impossible sizes
+        raise StorageError(f"{f}: model_config does not build a net ({type(exc).__name__}: "
+                           f"{' '.join(str(exc).split())[:200]})") from None
+    state = ckpt["model_state"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise StorageError(f"{f}: model_state is not a mapping of tensors")
+    own = model.state_dict()
+    missing, extra = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    if missing or extra:
+        raise StorageError(f"{f}: weights do not fit the net of its model_config (missing {missing[:3]}, "
+                           f"unexpected {extra[:3]})")
+    for k, v in own.items():
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise StorageError(f"{f}: weight {k} has shape {tuple(state[k].shape)}, the net of its model_config "
+                               f"needs {tuple(v.shape)}")
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise StorageError(f"{f}: weight {bad[0]} holds NaN/inf values ({len(bad)} such tensor(s))")
+    model.load_state_dict(state)
+    model.eval()
+    n = int((ckpt.get("preprocess") or {}).get("n_points", 512) or 512)
+    rng = np.random.default_rng(0)
+    src = rng.normal(0.0, 10.0, (1, n, 3)).astype(np.float32)
+    try:
+        T = predict_pairs(model, src, src + np.float32(0.1))
+    except Exception as exc:  # noqa: BLE001  a net that cannot run on an input of its own size
+        raise StorageError(f"{f}: forward pass on a test input failed ({type(exc).__name__}: "
+                           f"{' '.join(str(exc).split())[:200]})") from None
+    if not np.isfinite(T).all():
+        raise StorageError(f"{f}: forward pass on a test input gives non-finite poses")
+    return ckpt
+
+
 def load_checkpoint(path: str | Path) -> tuple[OdometryNet, dict]:
     """``(model in eval mode on CPU, meta)``; meta holds everything but the weights and optimizer."""
     ckpt = read_checkpoint(path)

@@ -155,12 +155,13 @@ class FilesPredictor(Predictor):
 
 def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> CheckpointPredictor:
     from activelo_dist.data.preprocess import preprocess_params
-    from activelo_dist.model.infer import read_checkpoint
+    from activelo_dist.model.infer import verify_checkpoint
 
     path = Path(checkpoint).expanduser()
     if not path.exists():
         raise ConfigError(f"{path}: checkpoint not found")
-    read_checkpoint(path)  # checked once, up front: a bad file fails here, not as every row FAILED
+    # checked once, up front (config, weights' shapes, a forward pass): a bad file fails here, not as every row FAILED
+    verify_checkpoint(path)
     return CheckpointPredictor(
         label=f"net:{path.name}", point_columns=cfg.data.point_columns, checkpoint=str(path.resolve()),
         cache_root=str(cfg.root_path() / "cache") if cfg.preprocessing.cache else "",

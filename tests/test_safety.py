@@ -486,3 +486,14 @@ def test_a_malformed_checkpoint_fails_up_front_with_one_line(tiny_pool, tmp_path
         msg = one_error_line(r)
         assert str(path) in msg and "failed:" not in r.stderr, (name, r.stderr[-1500:])
         assert not (tmp_path / f"{name}.json").exists() and not (tmp_path / f"{name}_poses").exists()
+
+
+@pytest.mark.slow
+def test_a_diverging_training_stops_with_one_line_naming_the_epoch_and_the_setting(tiny_pool, tmp_path):
+    t0 = time.perf_counter()
+    r = cli("train", "--catalog", tiny_pool, "--epochs", "2", "--set", "train.lr=1.0e+30",
+            "--set", f"storage.root={tmp_path / 'r'}", "--set", "tracking.enabled=false",
+            "--set", "preprocessing.n_points=128", "--set", "model.min_level_points=16", timeout=600)
+    msg = one_error_line(r)
+    assert "training diverged in global epoch 1" in msg and "train.lr" in msg, msg
+    assert time.perf_counter() - t0 < 400  # no retries of a run that cannot succeed

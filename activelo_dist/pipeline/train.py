@@ -22,7 +22,9 @@ epoch); every rank calls ``ray.train.report``.
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import os
 import resource
 import tempfile
@@ -36,7 +38,7 @@ import torch
 from activelo_dist.config import Config, TrainConfig
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
-from activelo_dist.errors import DataError, StorageError
+from activelo_dist.errors import ConfigError, DataError, StorageError
 from activelo_dist.model.augment import augment_source, perturb
 from activelo_dist.model.infer import CHECKPOINT_FILE, plain_metadata, read_checkpoint
 from activelo_dist.model.loss import LossParams, loss_params, odometry_loss
@@ -87,6 +89,17 @@ def train_step(model, optimizer, batch: dict, lp: LossParams, aug: dict | None =
     loss.backward()
     optimizer.step()
     return stats
+
+
+def _non_finite_error(exc: Exception) -> bool:
+    """An error of a forward pass that met NaN/inf (kNN, solver) rather than a bug."""
+    text = str(exc).lower()
+    return isinstance(exc, (ValueError, RuntimeError, FloatingPointError)) and ("finite" in text or "nan" in text)
+
+
+def _weights_finite(model) -> bool:
+    with torch.no_grad():
+        return all(bool(torch.isfinite(p).all()) for p in model.parameters())
 
 
 def save_checkpoint(directory: str | Path, model, optimizer, net_params: NetParams, pre: dict, global_epoch: int, history: list) -> Path:
@@ -203,6 +216,7 @@ def train_loop_per_worker(raw_config: dict) -> None:
         aug_rng = np.random.default_rng([int(config.seed), global_epoch, rank, 1])  # augmentations, resumable
         t_compute = 0.0
         stats, sizes = [], []
+        diverged = False
         for s in range(0, n_rows, bs):
             idx = order[s : s + bs]
             batch = loader.batch(
@@ -210,11 +224,26 @@ def train_loop_per_worker(raw_config: dict) -> None:
                 list(columns["T_gt"][idx]), device,
             )
             tc = time.perf_counter()
-            stats.append(train_step(model, optimizer, batch, lp, config.augment, aug_rng))
+            try:
+                stats.append(train_step(model, optimizer, batch, lp, config.augment, aug_rng))
+            except Exception as exc:
+                if _weights_finite(model) and not _non_finite_error(exc):
+                    raise
+                stats.append({"loss": float("nan")})  # the weights (or what they compute) are no longer finite
+                diverged = True
             t_compute += time.perf_counter() - tc
             sizes.append(len(idx))
+            # the weights are the same on every rank (DDP averages the gradients); a NaN loss makes them NaN
+            diverged = diverged or not _weights_finite(model) or not math.isfinite(float(stats[-1].get("loss", 0.0)))
+            if diverged:
+                break
         epoch_s = time.perf_counter() - t0
         global_epoch += 1
+        if diverged:  # stop, and say so (the driver names the setting); no retry would fare better
+            if rank == 0 and config.diverged_file:
+                Path(config.diverged_file).write_text(json.dumps(
+                    {"global_epoch": global_epoch, "lr": lr, "loss": str(stats[-1].get("loss"))}))
+            return
         m = _mean_stats(stats, sizes)
         n_pairs = int(sum(sizes))
         if world > 1:  # every worker's statistics, by name, combined on each
@@ -386,6 +415,7 @@ class WorkerConfig:
     init_checkpoint: str | None = None
     mlflow_uri: str | None = None
     mlflow_run_id: str | None = None
+    diverged_file: str = ""  # where rank 0 writes what happened when the weights stop being finite
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -491,11 +521,13 @@ def train_model(
     target = init_epoch + int(epochs)
     run_id = _mlflow_run(cfg, run_name, mlflow_run_id)
     storage = cfg.root_path() / "ray_results"
+    diverged_file = storage / f".{run_name}.diverged.json"
     storage.mkdir(parents=True, exist_ok=True)
+    diverged_file.unlink(missing_ok=True)
     trainer = TorchTrainer(
         train_loop_per_worker,
-        train_loop_config=loop_config(cfg, target, None if init_checkpoint is None else str(init_checkpoint),
-                                      run_id).to_dict(),
+        train_loop_config={**loop_config(cfg, target, None if init_checkpoint is None else str(init_checkpoint),
+                                         run_id).to_dict(), "diverged_file": str(diverged_file)},
         scaling_config=ScalingConfig(
             num_workers=cfg.train.num_workers,
             use_gpu=cfg.train.use_gpu,
@@ -513,6 +545,12 @@ def train_model(
     result = trainer.fit()
     if result.error is not None:
         raise result.error
+    if diverged_file.is_file():
+        d = json.loads(diverged_file.read_text())
+        diverged_file.unlink()
+        raise ConfigError(f"training diverged in global epoch {d['global_epoch']}: the weights became non-finite "
+                          f"(loss {d['loss']}) at learning rate {d['lr']}; lower train.lr (now {cfg.train.lr}) "
+                          f"or train.lr_after (now {cfg.train.lr_after})")
     if result.checkpoint is None:
         if epochs == 0 and init_checkpoint:
             ckpt_dir = str(Path(init_checkpoint) if Path(init_checkpoint).is_dir() else Path(init_checkpoint).parent)

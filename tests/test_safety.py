@@ -497,3 +497,87 @@ def test_a_diverging_training_stops_with_one_line_naming_the_epoch_and_the_setti
     msg = one_error_line(r)
     assert "training diverged in global epoch 1" in msg and "train.lr" in msg, msg
     assert time.perf_counter() - t0 < 400  # no retries of a run that cannot succeed
+
+
+# ---------------------------------------------------------------------------------------------
+# say what happened
+# ---------------------------------------------------------------------------------------------
+def _fake_state(run_dir: Path, steps: list[str], finished: bool = False) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "state.json").write_text(json.dumps({"steps_done": steps, "finished": finished}))
+
+
+def test_a_rerun_says_what_it_resumes_or_reuses(tmp_path):
+    root = tmp_path / "quick"  # named after the experiment: run folders sit in the root
+    _fake_state(root / "activelo-s0", ["init", "train:0", "eval:0", "score:0", "select:0", "train:1", "eval:1",
+                                       "score:1", "select:1", "train:2"])
+    _fake_state(root / "random-s0", ["init", "train:0"])
+    args = ["--set", f"storage.root={root}", "--set", "tracking.experiment=quick", "--set", "tracking.enabled=false",
+            "--set", "strategy.names=[activelo,random,srl]", "--set", "strategy.rounds=3"]
+    p = _holder(root, 120)  # the run stops at the root's lock, right after saying what it resumes
+    try:
+        r = cli("run", *args)
+    finally:
+        p.kill()
+        p.wait()
+    assert "activelo-s0: rounds 0-1 done, resuming at round 2" in r.stdout, r.stdout
+    assert "random-s0: init, train:0 done, resuming in round 0" in r.stdout and "srl-s0" not in r.stdout
+    for name in ("activelo-s0", "random-s0", "srl-s0"):
+        _fake_state(root / name, ["init"], finished=True)
+    p = _holder(root, 120)
+    try:
+        r = cli("run", *args)
+    finally:
+        p.kill()
+        p.wait()
+    assert "all runs finished; printing the table" in r.stdout, r.stdout
+
+
+def test_ctrl_c_line_names_what_is_saved_and_the_command_that_resumes(tmp_path):
+    from activelo_dist.config import load_config
+    from activelo_dist.pipeline.resume_info import interrupted_line
+
+    cfg = load_config(None, [f"storage.root={tmp_path / 'quick'}", "tracking.experiment=quick"])
+    _fake_state(tmp_path / "quick" / "activelo-s0", ["init", "train:0", "eval:0", "score:0", "select:0"])
+    line = interrupted_line(cfg, ["run", "--config", "configs/quick start.yaml"])
+    assert line.startswith("interrupted: activelo-s0: round 0 done, resuming at round 1")
+    assert f"saved in {tmp_path / 'quick'}" in line
+    assert line.endswith("resume with: activelo run --config 'configs/quick start.yaml'")
+
+
+def test_the_procedural_drives_fallback_is_said_in_the_cli_process(tmp_path, monkeypatch, caplog):
+    import activelo_dist.data.synth.presets as presets
+    from activelo_dist.cli.loop import _say_pool_source
+    from activelo_dist.config import load_config
+
+    monkeypatch.setattr(presets, "default_kitti_poses", lambda: None)  # a clone not beside ../shared
+    cfg = load_config(None, [f"storage.root={tmp_path}", "data.synth_preset=quickstart"])
+    with caplog.at_level("WARNING"):
+        _say_pool_source(cfg)
+    assert any("procedural drives" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_run_prints_the_resume_line_and_the_rerun_says_it_resumed(tiny_pool, tmp_path):
+    import signal
+
+    from tests.helpers import TINY_LOOP_CONFIG
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(TINY_LOOP_CONFIG.replace("{experiment}", "cc").format(root=tmp_path / "cc", catalog=tiny_pool))
+    e = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "ACTIVELO_MLFLOW"))}
+    e["PYTHONPATH"] = str(REPO)
+    p = subprocess.Popen([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)], env=e,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    state = tmp_path / "cc" / "activelo-s0" / "state.json"
+    t0 = time.time()
+    while time.time() - t0 < 600 and not (state.is_file() and "train:0" in state.read_text()):
+        time.sleep(1)
+    os.killpg(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 130, (out[-1500:], err[-1500:])
+    line = [ln for ln in err.splitlines() if ln.startswith("interrupted:")]
+    assert line and "activelo-s0" in line[0] and f"resume with: activelo run --config {cfg}" in line[0], err[-2000:]
+    assert "interrupted:" in (tmp_path / "cc" / "run.log").read_text()
+    r = cli("run", "--config", cfg, timeout=900)
+    assert r.returncode == 0 and "activelo-s0: " in r.stdout.splitlines()[0], r.stdout[:1000]

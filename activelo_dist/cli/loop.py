@@ -14,6 +14,20 @@ from activelo_dist.cli.common import ConfigOpt, SetOpt, load
 COMPARE_FILES = ("table.md", "table.json")
 
 
+def _say_pool_source(cfg) -> None:
+    """Where the pool will come from, on the console (not only in run.log): building the preset's
+    specs here logs its warning (the quickstart's procedural drives without KITTI poses) in this process."""
+    from activelo_dist.data.catalog import catalog_exists
+
+    if cfg.data.synth_preset and not catalog_exists(cfg.catalog_path()):
+        from activelo_dist.data.synth.presets import build_preset
+
+        try:
+            build_preset(cfg.data.synth_preset, cfg.data.synth_seed, cfg.data.kitti_poses)
+        except Exception:  # noqa: BLE001  the job itself reports a bad preset, with its one line
+            pass
+
+
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
     @app.command("run")
     def run(
@@ -34,12 +48,24 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         exp_dir = cfg.experiment_dir()
         log_path = exp_dir / "run.log"
         table_text, compare_dir = "", exp_dir / "compare"
+        from activelo_dist.pipeline import resume_info
+
+        if resume_info.all_finished(cfg):  # a rerun says what it reuses
+            typer.echo("all runs finished; printing the table")
+        else:
+            for line in resume_info.run_lines(cfg):
+                typer.echo(line)
+        _say_pool_source(cfg)
+        interrupted = False
         with QuietConsole(log_path, verbose) as con:
             from activelo_dist.pipeline.driver import run_active_loop
 
             display = RunDisplay(con, exp_dir / PROGRESS_FILE)
-            summary = run_active_loop(cfg, on_wait=display.tick)
-            if cfg.tracking.enabled:
+            try:
+                summary = run_active_loop(cfg, on_wait=display.tick)
+            except KeyboardInterrupt:
+                interrupted = True
+            if cfg.tracking.enabled and not interrupted:
                 from activelo_dist.pipeline.compare import compare as do_compare
 
                 con.status("Table I: reading the runs back from MLflow", ("compare",))
@@ -50,6 +76,14 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                     table_text = do_compare(cfg.mlflow_uri(), cfg.tracking.experiment, compare_dir)["text"]
                 except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
                     logging.getLogger(__name__).warning("Table I not written: %s", exc)
+        if interrupted:  # one line: what is saved, and the command that resumes (also in run.log)
+            import sys
+
+            line = resume_info.interrupted_line(cfg, sys.argv[1:])
+            with open(log_path, "a", encoding="utf-8") as f:
+                f.write(redact(line) + "\n")
+            typer.echo(redact(line), err=True)
+            raise typer.Exit(130)
         for r in summary["runs"]:
             last = (r["rounds"] or [{}])[-1].get("metrics", {})
             drift = ", ".join(f"{k}={v:.3g}" for k, v in last.items() if k.startswith("avg/"))

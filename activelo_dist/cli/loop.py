@@ -10,7 +10,6 @@ import typer
 
 from activelo_dist.cli.common import ConfigOpt, SetOpt, load
 
-
 COMPARE_FILES = ("table.md", "table.json")
 
 

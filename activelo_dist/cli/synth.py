@@ -31,9 +31,8 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         import time
 
         from activelo_dist.data.catalog import read_catalog, summarize_catalog
-        from activelo_dist.pipeline.synth_job import generate_pool
-
         from activelo_dist.data.outputs import claim_folder
+        from activelo_dist.pipeline.synth_job import generate_pool
 
         cfg = load(config, overrides)
         claim_folder(out, "activelo data synth", force=force, accept=["activelo run"])

@@ -25,10 +25,9 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         set_: list[str] = SetOpt,
     ) -> None:
         """Train (DDP over train.num_workers) and print the checkpoint directory it wrote."""
+        from activelo_dist.names import name_problem
         from activelo_dist.pipeline.entry import training_ids, training_run_name
         from activelo_dist.pipeline.train import train_model
-
-        from activelo_dist.names import name_problem
 
         if name and name_problem(name):
             raise ConfigError(f"--name {name_problem(name)}")

@@ -17,8 +17,8 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import stat
 import re
+import stat
 from collections.abc import Iterable, Iterator
 from functools import cached_property
 from pathlib import Path

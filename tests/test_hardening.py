@@ -295,7 +295,7 @@ def test_row5_unreadable_files_are_one_line(tmp_path):
     scan = root / "sequences" / "s0" / "velodyne" / "000002.bin"
     scan.unlink()
     scan.mkdir()  # a directory where a scan file should be (IsADirectoryError)
-    with pytest.raises(DataError, match=r"000002\.bin: cannot read scan"):
+    with pytest.raises(DataError, match=r"000002\.bin: not a regular file \(a folder\)"):
         KittiSequence(root, "s0").load_scan(2)
     pose_file = root / "poses" / "s0.txt"
     pose_file.unlink()
@@ -351,7 +351,8 @@ def test_row7_itss_runs_preflight_and_the_password_is_not_printed(tiny_pool, tmp
             "--set", "itss.n_intervals=1", "--set", f"storage.root={tmp_path / 'r'}",
             env={"ACTIVELO_MLFLOW_URI": SECRET_URI})
     msg = one_error_line(r)
-    assert "preflight failed" in msg and "alice:***@127.0.0.1" in msg
+    # the user info went to MLflow's credential variables: the URI is shown without it
+    assert "preflight failed" in msg and "'http://127.0.0.1:9/'" in msg and "alice" not in msg
     assert "s3cr3t" not in r.stderr + r.stdout
     assert not (tmp_path / "r" / "features").exists() and not (tmp_path / "features.parquet").exists()
 

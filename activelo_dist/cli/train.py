@@ -27,16 +27,14 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         """Train (DDP over train.num_workers) and print the checkpoint directory it wrote."""
         from activelo_dist.names import name_problem
         from activelo_dist.pipeline.entry import training_ids, training_run_name
+        from activelo_dist.pipeline.lock import hold_root, release_root
+        from activelo_dist.pipeline.preflight import preflight
         from activelo_dist.pipeline.train import train_model
 
         if name and name_problem(name):
             raise ConfigError(f"--name {name_problem(name)}")
-        from activelo_dist.pipeline.preflight import preflight
-
         cfg = load(config, set_)
         preflight(cfg)  # storage writable, tracking server reachable: fails in seconds, before any work
-        from activelo_dist.pipeline.lock import hold_root
-
         hold_root(cfg.root_path(), "activelo train")  # one writer per storage root
         catalog_path = Path(catalog) if catalog else cfg.catalog_path()
         ids = training_ids(catalog_path, sequences)
@@ -46,6 +44,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         with quiet(cfg.root_path(), "train", verbose,
                    f"train: {len(ids)} sequences, {epochs} epochs on {cfg.train.num_workers} Ray Train worker(s)"):
             res = train_model(cfg, catalog_path, ids, epochs, str(init) if init else None, run_name=name)
+        release_root(cfg.root_path())
         last = res.history[-1] if res.history else {}
         extra = "".join(f", {k} {last[k]:.3f}" for k in ("t_err_m", "r_err_deg") if k in last)
         typer.echo(

@@ -641,17 +641,20 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
             "set storage.root to that path (see docs/cluster.md)"
         )
     preflight(cfg)
-    from activelo_dist.pipeline.lock import hold_root
+    from activelo_dist.pipeline.lock import hold_root, release_root
 
     hold_root(cfg.root_path(), "activelo run")  # one writer per storage root, before any work
-    init_ray(cfg.ray)
-    cfg.root_path().mkdir(parents=True, exist_ok=True)
-    actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
-    driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
-    ref = driver.run.remote()  # type: ignore[attr-defined]  # ray's stubs type the ActorClass as LoopDriver
-    while on_wait is not None and not ray.wait([ref], timeout=0.5)[0]:
-        on_wait()
-    return ray.get(ref)
+    try:
+        init_ray(cfg.ray)
+        cfg.root_path().mkdir(parents=True, exist_ok=True)
+        actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
+        driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
+        ref = driver.run.remote()  # type: ignore[attr-defined]  # ray's stubs type the ActorClass as LoopDriver
+        while on_wait is not None and not ray.wait([ref], timeout=0.5)[0]:
+            on_wait()
+        return ray.get(ref)
+    finally:
+        release_root(cfg.root_path())
 
 
 def catalog_table(path: Path) -> pa.Table:

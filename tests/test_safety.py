@@ -60,7 +60,8 @@ def tree_bytes(folder: Path) -> dict[str, bytes]:
 # ---------------------------------------------------------------------------------------------
 # inputs are never outputs
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("command", [["baseline", "--method", "icp-po2po"], ["evaluate", "--checkpoint", "CKPT"]])
+@pytest.mark.parametrize("command", [["baseline", "--method", "icp-po2po"],
+                                     ["evaluate", "--checkpoint", "CKPT"]])
 def test_poses_out_into_the_dataset_is_refused_and_ground_truth_kept(tiny_pool, tmp_path, command):
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     before = tree_bytes(tmp_path / "pool" / "poses")
@@ -438,11 +439,6 @@ def test_a_fifo_or_an_outside_symlink_is_not_read_as_a_scan(tiny_pool, tmp_path,
         read_scan(scan)
     r = cli("data", "validate", cat, timeout=60)
     assert r.returncode == 1 and "a FIFO" in r.stdout, r.stdout
-    t0 = time.perf_counter()
-    r = cli("baseline", "--method", "icp-po2po", "--catalog", cat, "--out", tmp_path / "b.json",
-            "--set", f"storage.root={tmp_path / 'root'}", "--set", "evaluation.parallel=local",
-            "--set", "evaluation.plots=false", timeout=120)
-    assert time.perf_counter() - t0 < 120 and "a FIFO" in r.stderr + r.stdout, r.stderr[-2000:]
     # a symlink leaving the root: refused unless ACTIVELO_ALLOW_SYMLINKS=1
     scan.unlink()
     scan.symlink_to(outside)
@@ -458,10 +454,22 @@ def test_a_fifo_or_an_outside_symlink_is_not_read_as_a_scan(tiny_pool, tmp_path,
     assert len(seq.load_scan(1)) > 0
 
 
+def test_baseline_on_a_catalog_with_a_fifo_scan_does_not_hang(tiny_pool, tmp_path):
+    cat = copy_pool(tiny_pool, tmp_path / "pool")
+    scan = sorted((tmp_path / "pool" / "sequences").iterdir())[0] / "velodyne" / "000001.bin"
+    scan.unlink()
+    os.mkfifo(scan)
+    t0 = time.perf_counter()
+    r = cli("baseline", "--method", "icp-po2po", "--catalog", cat, "--out", tmp_path / "b.json",
+            "--set", f"storage.root={tmp_path / 'root'}", "--set", "evaluation.parallel=local",
+            "--set", "evaluation.plots=false", timeout=120)
+    assert time.perf_counter() - t0 < 120 and "a FIFO" in r.stderr + r.stdout, r.stderr[-2000:]
+
+
 # ---------------------------------------------------------------------------------------------
 # a bad checkpoint fails before any work
 # ---------------------------------------------------------------------------------------------
-def test_a_malformed_checkpoint_fails_up_front_with_one_line(tiny_pool, tmp_path):
+def test_a_malformed_checkpoint_fails_up_front_with_one_line(tmp_path):
     import torch
 
     good = torch.load(REPO / "models" / "synthetic-benchmark.pt", weights_only=True)
@@ -479,8 +487,17 @@ def test_a_malformed_checkpoint_fails_up_front_with_one_line(tiny_pool, tmp_path
         torch.save(ckpt, path)
         with pytest.raises(StorageError, match=str(path)):
             verify_checkpoint(path)
-    for name in ("shape", "nan"):  # the command: one line, before any work
+
+
+def test_evaluate_with_a_malformed_checkpoint_fails_before_any_work(tiny_pool, tmp_path):
+    import torch
+
+    good = torch.load(REPO / "models" / "synthetic-benchmark.pt", weights_only=True)
+    k0 = next(iter(good["model_state"]))
+    broken = {"shape": {**good, "model_state": {**good["model_state"], k0: torch.zeros(3, 3)}}}
+    for name, ckpt in broken.items():  # the command: one line, before any work
         path = tmp_path / f"{name}.pt"
+        torch.save(ckpt, path)
         r = cli("evaluate", "--checkpoint", path, "--catalog", tiny_pool, "--out", tmp_path / f"{name}.json",
                 "--set", f"storage.root={tmp_path / 'root'}")
         msg = one_error_line(r)

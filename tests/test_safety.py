@@ -598,3 +598,15 @@ def test_ctrl_c_during_run_prints_the_resume_line_and_the_rerun_says_it_resumed(
     assert "interrupted:" in (tmp_path / "cc" / "run.log").read_text()
     r = cli("run", "--config", cfg, timeout=900)
     assert r.returncode == 0 and "activelo-s0: " in r.stdout.splitlines()[0], r.stdout[:1000]
+
+
+def test_data_synth_reruns_into_its_own_pool_without_force(tiny_pool, tmp_path):
+    import shutil
+
+    pool = tmp_path / "pool"
+    shutil.copytree(tiny_pool.parent, pool)  # generated in process: no folder stamp, the catalog's own stamp
+    (pool / ".activelo-written-by.json").unlink(missing_ok=True)
+    r = cli("data", "synth", "--preset", "tiny", "--out", pool, "--no-ray")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = cli("data", "synth", "--preset", "tiny", "--out", pool, "--no-ray")  # now stamped: again without --force
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -31,11 +31,13 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         import time
 
         from activelo_dist.data.catalog import read_catalog, summarize_catalog
-        from activelo_dist.data.outputs import claim_folder
+        from activelo_dist.data.outputs import claim_folder, written_by
         from activelo_dist.pipeline.synth_job import generate_pool
 
         cfg = load(config, overrides)
-        claim_folder(out, "activelo data synth", force=force, accept=["activelo run"])
+        # a pool generated before folders were stamped: its catalog carries the generator's stamp
+        earlier_pool = written_by(Path(out) / "catalog.parquet") == "activelo"
+        claim_folder(out, "activelo data synth", force=force or earlier_pool, accept=["activelo run"])
         t0 = time.perf_counter()
         name = preset or cfg.data.synth_preset
         with quiet(out, "synth", verbose, f"synth: generating the '{name}' pool into {out}"):

@@ -10,6 +10,22 @@ import typer
 
 from activelo_dist.cli.common import ConfigOpt, SetOpt, load
 
+COMPARE_FILES = ("table.md", "table.json", "tidy.csv", "tidy.parquet")
+
+
+def _say_pool_source(cfg) -> None:
+    """Where the pool will come from, on the console (not only in run.log): building the preset's
+    specs here logs its warning (the quickstart's procedural drives without KITTI poses) in this process."""
+    from activelo_dist.data.catalog import catalog_exists
+
+    if cfg.data.synth_preset and not catalog_exists(cfg.catalog_path()):
+        from activelo_dist.data.synth.presets import build_preset
+
+        try:
+            build_preset(cfg.data.synth_preset, cfg.data.synth_seed, cfg.data.kitti_poses)
+        except Exception:  # noqa: BLE001  the job itself reports a bad preset, with its one line
+            pass
+
 
 def register(app: typer.Typer, data_app: typer.Typer) -> None:
     @app.command("run")
@@ -31,19 +47,43 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         exp_dir = cfg.experiment_dir()
         log_path = exp_dir / "run.log"
         table_text, compare_dir = "", exp_dir / "compare"
+        from activelo_dist.pipeline import resume_info
+
+        if resume_info.all_finished(cfg):  # a rerun says what it reuses
+            typer.echo("all runs finished; printing the table")
+        else:
+            for line in resume_info.run_lines(cfg):
+                typer.echo(line)
+        _say_pool_source(cfg)
+        interrupted = False
         with QuietConsole(log_path, verbose) as con:
             from activelo_dist.pipeline.driver import run_active_loop
 
             display = RunDisplay(con, exp_dir / PROGRESS_FILE)
-            summary = run_active_loop(cfg, on_wait=display.tick)
-            from activelo_dist.pipeline.compare import compare_runs
-
-            con.status("Table I: reading the run folders", ("compare",))
             try:
-                table_text = compare_runs(exp_dir, compare_dir, cfg.compare, cfg.root_path() / "baselines",
-                                          cfg.tracking.experiment)["table_text"]
-            except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
-                logging.getLogger(__name__).warning("Table I not written: %s", exc)
+                summary = run_active_loop(cfg, on_wait=display.tick)
+            except KeyboardInterrupt:
+                interrupted = True
+            if not interrupted:
+                from activelo_dist.pipeline.compare import compare_runs
+
+                con.status("Table I: reading the run folders", ("compare",))
+                try:
+                    from activelo_dist.data.outputs import claim_folder
+
+                    claim_folder(compare_dir, "activelo run", files=COMPARE_FILES, accept=["activelo compare"])
+                    table_text = compare_runs(exp_dir, compare_dir, cfg.compare, cfg.root_path() / "baselines",
+                                              cfg.tracking.experiment)["table_text"]
+                except Exception as exc:  # noqa: BLE001  the runs are done; a table problem must not hide them
+                    logging.getLogger(__name__).warning("Table I not written: %s", exc)
+        if interrupted:  # one line: what is saved, and the command that resumes (also in run.log)
+            import sys
+
+            line = resume_info.interrupted_line(cfg, sys.argv[1:])
+            with open(log_path, "a", encoding="utf-8") as f:
+                f.write(redact(line) + "\n")
+            typer.echo(redact(line), err=True)
+            raise typer.Exit(130)
         for r in summary["runs"]:
             last = (r["rounds"] or [{}])[-1].get("metrics", {})
             drift = ", ".join(f"{k}={v:.3g}" for k, v in last.items() if k.startswith("avg/"))
@@ -73,14 +113,24 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         config: list[Path] = ConfigOpt,
         overrides: list[str] = SetOpt,
         tracking_uri: str = typer.Option("", help="MLflow URI for --experiment (default: the config's)."),
+        force: bool = typer.Option(False, "--force", help="Write into a folder whose table.md/table.json "
+                                   "`activelo compare` or `activelo run` did not write."),
     ) -> None:
         """Table I, the per-sequence tables and the analysis fixed in the config's `compare` section."""
+        from activelo_dist.data.outputs import claim_folder
+
         cfg = load(config, overrides)
+        claim_folder(out, "activelo compare", force=force, files=COMPARE_FILES, accept=["activelo run"])
         from activelo_dist.pipeline.compare import compare as from_mlflow
         from activelo_dist.pipeline.compare import compare_runs
 
         if experiment and runs is None:
-            res = from_mlflow(tracking_uri or cfg.mlflow_uri(), experiment, out, cfg.compare)
+            from activelo_dist.pipeline.preflight import mlflow_uri_source, require_mlflow
+
+            # an unreachable server fails here in seconds, with one line (not minutes of retries)
+            uri = require_mlflow(tracking_uri, "--tracking-uri") if tracking_uri else \
+                require_mlflow(cfg.mlflow_uri(), mlflow_uri_source(cfg))
+            res = from_mlflow(uri, experiment, out, cfg.compare)
         else:
             folder = runs if runs is not None else cfg.experiment_dir()
             base = baselines if baselines is not None else (

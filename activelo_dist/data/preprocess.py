@@ -32,14 +32,14 @@ import hashlib
 import json
 import logging
 import os
-import uuid
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from activelo_dist.data.kitti import check_sequence_id, read_scan
+from activelo_dist.data.kitti import check_sequence_id, check_within_root, read_scan
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError, StorageError
 
 if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
@@ -362,6 +362,7 @@ class ScanCache:
         """The preprocessed scan, computed (no cache). ``dense=False``: without the dense target, at
         a fraction of the cost; its sample (xyz, normals, planarity) is exactly that of the full one."""
         src = scan_file(root, sequence_id, frame)
+        check_within_root(src, Path(root))
         pts = read_scan(src, self.point_columns)
         kw = {**self.params.to_dict(), "seed": frame_seed(self.params.seed, sequence_id, frame)}
         if not dense:
@@ -420,13 +421,13 @@ def _rebuild_cache(cache_root, params: dict, point_columns: int) -> ScanCache:
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp = temp_path(path)
     tmp.write_bytes(data)
     os.replace(tmp, path)
 
 
 def _atomic_write_scan(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp = temp_path(path)
     try:
         write_scan_arrays(tmp, arrays)
         os.replace(tmp, path)

@@ -32,6 +32,7 @@ import pyarrow.compute as pc
 from activelo_dist.config import Config, config_to_dict, write_config
 from activelo_dist.core.ais import cost_full, cost_remain, cost_train
 from activelo_dist.data.catalog import Catalog, read_catalog
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ConfigError, StorageError
 from activelo_dist.pipeline import protocol
 from activelo_dist.pipeline.progress import PROGRESS_FILE, ProgressWriter
@@ -119,7 +120,7 @@ class RunState:
 
 def save_state(state: RunState, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp = temp_path(path)
     tmp.write_text(json.dumps(state.to_json(), indent=1, default=float))
     os.replace(tmp, path)
 
@@ -263,7 +264,7 @@ class ActiveLoop:
                               run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
             if cfg.strategy.share_training:
                 shared.parent.mkdir(parents=True, exist_ok=True)
-                tmp = shared.with_name(shared.name + ".tmp")
+                tmp = temp_path(shared)
                 tmp.write_text(json.dumps(res.to_json(), default=float))
                 os.replace(tmp, shared)
             reused = False
@@ -671,14 +672,20 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
             "set storage.root to that path (see docs/cluster.md)"
         )
     preflight(cfg)
-    init_ray(cfg.ray)
-    cfg.root_path().mkdir(parents=True, exist_ok=True)
-    actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
-    driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
-    ref = driver.run.remote()  # type: ignore[attr-defined]  # ray's stubs type the ActorClass as LoopDriver
-    while on_wait is not None and not ray.wait([ref], timeout=0.5)[0]:
-        on_wait()
-    return ray.get(ref)
+    from activelo_dist.pipeline.lock import hold_root, release_root
+
+    hold_root(cfg.root_path(), "activelo run")  # one writer per storage root, before any work
+    try:
+        init_ray(cfg.ray)
+        cfg.root_path().mkdir(parents=True, exist_ok=True)
+        actor_cls = ray.remote(num_cpus=0, max_restarts=0)(LoopDriver)
+        driver = actor_cls.options(name=None).remote(config_to_dict(cfg))
+        ref = driver.run.remote()  # type: ignore[attr-defined]  # ray's stubs type the ActorClass as LoopDriver
+        while on_wait is not None and not ray.wait([ref], timeout=0.5)[0]:
+            on_wait()
+        return ray.get(ref)
+    finally:
+        release_root(cfg.root_path())
 
 
 def catalog_table(path: Path) -> pa.Table:

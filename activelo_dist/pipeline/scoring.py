@@ -28,6 +28,7 @@ import pyarrow.parquet as pq
 import ray
 
 from activelo_dist.config import Config
+from activelo_dist.data.outputs import temp_path
 from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
 
@@ -158,7 +159,7 @@ def _empty_scores() -> pa.Table:
 def write_scores(table: pa.Table, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = temp_path(path)
     pq.write_table(table, tmp)
     os.replace(tmp, path)
     return path

@@ -17,9 +17,9 @@ from activelo_dist.config import CompareConfig, Comparison, load_config
 from activelo_dist.errors import ActiveLOError
 from activelo_dist.pipeline.driver import RunState, save_state
 from activelo_dist.pipeline.protocol import round_eval_record, write_round_eval
-from activelo_dist.pipeline.strategies import get_strategy
 from activelo_dist.pipeline.results import read_run_folder, read_run_folders, tidy_rows
 from activelo_dist.pipeline.stats import analyse, group_table
+from activelo_dist.pipeline.strategies import get_strategy
 
 SEQS = {"test_dyn0": "dynamic", "test_dyn1": "dynamic", "test_s1_0": "snowy_1", "test_s1_1": "snowy_1"}
 BASE = {"test_dyn0": 4.0, "test_dyn1": 6.0, "test_s1_0": 1.5, "test_s1_1": 2.5}  # random's t_rel (%)

@@ -476,6 +476,6 @@ def test_row11_run_is_quiet_loopback_only_and_paths_are_not_doubled(tiny_pool, t
     assert any("round 1/1" in ln and "train" in ln for ln in out)  # the progress display
     summary = root / "summary.json"
     assert f"summary: {summary}" in out
-    assert "| ActiveLO |" in text and summary.is_file() and not (root / "runs").exists()
+    assert "| ActiveLO (n=1) |" in text and summary.is_file() and not (root / "runs").exists()
     log = (root / "run.log").read_text()
     assert "TrainController" in log or "pid=" in log  # Ray's output went to the log file

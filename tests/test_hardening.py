@@ -18,7 +18,7 @@ import pytest
 from activelo_dist.data.kitti import load_poses_file, read_scan, write_poses_file, write_scan
 from activelo_dist.errors import ConfigError, DataError, StorageError
 from activelo_dist.pipeline.itss import ItssResult
-from tests.helpers import TINY_LOOP_CONFIG
+from tests.helpers import TINY_LOOP_CONFIG, copy_pool, one_error_line
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,29 +30,6 @@ def cli(*args, env=None, timeout=300, cwd=None):
     return subprocess.run([sys.executable, "-m", "activelo_dist", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, env=e, cwd=cwd)
 
-
-def one_error_line(r) -> str:
-    """The CLI failed with exit 1 and exactly one line on stderr starting 'error:' (no traceback)."""
-    assert r.returncode == 1, (r.returncode, r.stdout[-2000:], r.stderr[-2000:])
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith("error:")]
-    assert len(errors) == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
-    return errors[0]
-
-
-def copy_pool(src_catalog: Path, dst: Path) -> Path:
-    """A private copy of the tiny pool (files and a catalog pointing at them) a test may damage."""
-    import shutil
-
-    from activelo_dist.data.catalog import read_catalog, write_catalog
-
-    src_root = src_catalog.parent
-    shutil.copytree(src_root, dst)
-    t = read_catalog(src_catalog)
-    import pyarrow as pa
-
-    t = t.set_column(t.column_names.index("root"), "root", pa.array([str(dst)] * t.num_rows))
-    return write_catalog(t, dst / "catalog.parquet")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from activelo_dist.errors import DataError
-from tests.test_hardening import copy_pool
+from tests.helpers import copy_pool
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "synthetic-benchmark.pt"
 

@@ -160,7 +160,8 @@ class DriveSource:
         return ""
 
     def scans(self, topic: str) -> Iterator[tuple[int, np.ndarray]]:
-        raise NotImplementedError
+        """(stamp ns, points) per scan; every source kind (BagSource, FolderSource) implements it."""
+        raise NotImplementedError(f"{type(self).__name__} reads no scans")
 
     def poses(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(f"{self.path}: a {self.kind} folder has no pose topic (--pose-topic is for bags)")

@@ -53,7 +53,7 @@ def test_the_full_run_reaches_the_lr_drop():
     # an active run trains its rounds after the drop
     assert lr_for_epoch(cfg.strategy.epochs_init, cfg.train.lr, cfg.train.lr_after, drop) == cfg.train.lr_after
     with pytest.raises(ConfigError, match="epochs_full"):
-        load_config([BENCHMARK], ["strategy.epochs_full=10"])
+        load_config([BENCHMARK], [f"strategy.epochs_full={cfg.strategy.epochs_init}"])
 
 
 def _catalog(tmp_path: Path):

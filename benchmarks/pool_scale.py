@@ -188,7 +188,7 @@ def _config(work: Path, overrides: list[str]):
 
 
 def _stage_validate(cfg, work: Path, n: int) -> dict:
-    """The run's pool check (driver.prepare_catalog): quarantine on Ray Data workers."""
+    """The run's pool check (job.prepare_catalog): quarantine on Ray Data workers."""
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.pipeline.ray_utils import init_ray
     from activelo_dist.pipeline.validate_job import quarantine_pool
@@ -315,7 +315,7 @@ def _stage_scoring(cfg, work: Path, n: int) -> dict:
 
 def _stage_round(cfg, work: Path, n: int) -> dict:
     """One round's driver bookkeeping: S_init in the state, rank the scores, add the top h, persist, log."""
-    from activelo_dist.pipeline.driver import ActiveLoop
+    from activelo_dist.pipeline.loop import ActiveLoop
 
     sel = json.loads((work / "itss" / "selection.json").read_text())
     run_dir = work / "root" / "runs" / "scale" / "activelo-s0"
@@ -325,7 +325,7 @@ def _stage_round(cfg, work: Path, n: int) -> dict:
     loop = ActiveLoop(cfg, cfg.catalog_path(), "activelo", 0, run_dir)
     tracker = loop._tracker()
     tracker.start("activelo", 0)
-    from activelo_dist.pipeline.driver import SelectionEntry
+    from activelo_dist.pipeline.state import SelectionEntry
 
     loop.state.selected = [SelectionEntry(s, 0, "itss", sel["scores"][s]) for s in sel["selected"]]
     tracker.log_selection(0, loop.state.selected_json())

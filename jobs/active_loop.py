@@ -11,7 +11,7 @@ from _common import job_parser, load_checked_config, run_job
 def main(argv=None) -> dict:
     args = job_parser(__doc__.splitlines()[0]).parse_args(argv)
     cfg = load_checked_config(args)
-    from activelo_dist.pipeline.driver import run_active_loop
+    from activelo_dist.pipeline.job import run_active_loop
 
     return run_active_loop(cfg)
 

@@ -8,7 +8,7 @@ import pytest
 
 from activelo_dist.config import load_config
 from activelo_dist.pipeline.compare import build_table, compare, load_runs
-from activelo_dist.pipeline.driver import RunState
+from activelo_dist.pipeline.state import RunState
 from activelo_dist.pipeline.tracking import Tracker
 
 

@@ -340,7 +340,7 @@ def test_row7_mlflow_params_and_logs_are_redacted(tmp_path, monkeypatch):
     from mlflow.tracking import MlflowClient
 
     from activelo_dist.config import flat_params, load_config
-    from activelo_dist.pipeline.driver import RunState
+    from activelo_dist.pipeline.state import RunState
     from activelo_dist.pipeline.tracking import Tracker
     from activelo_dist.redact import RedactingFormatter
 

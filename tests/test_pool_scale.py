@@ -114,7 +114,7 @@ def test_every_command_accepts_a_sharded_catalog(small_pool, tmp_path):
     assert len(json.loads((tmp_path / "e.json").read_text())["sequences"]) == 10
 
     from activelo_dist.model.pairs import training_pairs
-    from activelo_dist.pipeline.driver import ensure_pool
+    from activelo_dist.pipeline.job import ensure_pool
 
     single = write_catalog(read_catalog(shards), tmp_path / "one.parquet")
     assert training_pairs(shards, ["p0000001", "p0000007"]) == training_pairs(single, ["p0000001", "p0000007"])

@@ -93,7 +93,7 @@ def test_ais_scores_do_not_change_when_the_pool_pose_files_are_removed(tmp_path)
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.model.net import build_model, model_params
     from activelo_dist.model.scoring import SequenceScorer
-    from activelo_dist.pipeline.driver import prepare_catalog
+    from activelo_dist.pipeline.job import prepare_catalog
     from activelo_dist.pipeline.scoring import scorer_kwargs
     from activelo_dist.pipeline.train import make_optimizer, save_checkpoint
 

@@ -15,9 +15,9 @@ import pytest
 
 from activelo_dist.config import CompareConfig, Comparison, load_config
 from activelo_dist.errors import ActiveLOError
-from activelo_dist.pipeline.driver import RunState, save_state
 from activelo_dist.pipeline.protocol import round_eval_record, write_round_eval
 from activelo_dist.pipeline.results import read_run_folder, read_run_folders, tidy_rows
+from activelo_dist.pipeline.state import RunState, save_state
 from activelo_dist.pipeline.stats import analyse, group_table
 from activelo_dist.pipeline.strategies import get_strategy
 
@@ -220,7 +220,7 @@ def test_paper_costs_from_the_run_folder_match_the_old_benchmark(tmp_path):
     """6 ITSS sequences of 69, +10 per round for 3 rounds, 10 / 5 epochs, full 15: the paper's
     formulas give L_train 450 (60 + (16 + 26 + 36) × 5), L_remain 159 (63 + 53 + 43), L_full 1035."""
     from activelo_dist.config import write_config
-    from activelo_dist.pipeline.driver import SelectionEntry
+    from activelo_dist.pipeline.state import SelectionEntry
 
     cfg = load_config(None, ["ais.h=10", "strategy.epochs_init=10", "strategy.epochs_round=5",
                              "strategy.epochs_full=15", "strategy.rounds=3"])

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from activelo_dist.pipeline.driver import RunState, SelectionEntry, Step, load_state, save_state
+from activelo_dist.pipeline.state import RunState, SelectionEntry, Step, load_state, save_state
 
 
 def test_step_keys():

@@ -57,7 +57,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         _say_pool_source(cfg)
         interrupted = False
         with QuietConsole(log_path, verbose) as con:
-            from activelo_dist.pipeline.driver import run_active_loop
+            from activelo_dist.pipeline.job import run_active_loop
 
             display = RunDisplay(con, exp_dir / PROGRESS_FILE)
             try:

@@ -8,7 +8,7 @@ devkit's pooling over the group's segments) and group "avg" is the paper's Avg c
 
 Sources:
 
-- a run folder ``<strategy>-s<seed>/`` with ``state.json`` (``pipeline.driver.RunState``) and, per
+- a run folder ``<strategy>-s<seed>/`` with ``state.json`` (``pipeline.state.RunState``) and, per
   evaluated round, ``eval_r<round>.json`` or today's ``eval_round<NN>/evaluation.json`` (or, for an
   evaluation shared between arms, ``shared_training/eval-<training key>-*/done.json`` of the
   storage root). ``read_eval_file`` is the one place that knows those layouts;
@@ -38,7 +38,7 @@ SEQUENCE_METRICS = ("t_rel", "r_rel", "rpe_t", "rpe_r", "n_segments", "n_pairs",
 GROUP_METRICS = ("t_rel", "r_rel", "rpe_t", "rpe_r")
 _EVAL_NEW = re.compile(r"^eval_r(\d+)\.json$")
 _EVAL_OLD = re.compile(r"^eval_round(\d+)$")
-_RUN_NAME = re.compile(r"^.+-s\d+$")  # <strategy>-s<seed> (pipeline.driver.run_name)
+_RUN_NAME = re.compile(r"^.+-s\d+$")  # <strategy>-s<seed> (pipeline.state.run_name)
 
 
 @dataclass

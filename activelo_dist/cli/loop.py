@@ -84,11 +84,15 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                 f.write(redact(line) + "\n")
             typer.echo(redact(line), err=True)
             raise typer.Exit(130)
+        from activelo_dist.pipeline.reuse import reuse_summary
+
         for r in summary["runs"]:
             last = (r["rounds"] or [{}])[-1].get("metrics", {})
             drift = ", ".join(f"{k}={v:.3g}" for k, v in last.items() if k.startswith("avg/"))
             typer.echo(f"{r['strategy']}-s{r['seed']}: {len(r['selected'])} sequences "
                        f"({r['budget_pct']:.0f}% of pool), {r['costs']['sequence_epochs']} sequence-epochs; {drift}")
+            if reused := reuse_summary(r["rounds"]):  # work another run computed (strategy.share_training)
+                typer.echo(f"  {reused}")
         if table_text:
             typer.echo("")
             typer.echo(table_text.rstrip())

@@ -153,3 +153,14 @@ def reuse_line(r: int, what: Sequence[str], hit: Hit, strategy: str) -> str:
         line += (f"; its selections through round {r} equal {hit.producer}'s, so from here on it trains "
                  f"{hit.producer}'s model")
     return line
+
+
+def reuse_summary(rounds: list[dict]) -> str:
+    """One line for a finished run: per round, the steps it reused and whose they were ("" if none)."""
+    parts = []
+    for rec in rounds:
+        by_src: dict[str, list[str]] = {}
+        for step, src in (rec.get("reused") or {}).items():
+            by_src.setdefault(src, []).append(step)
+        parts += [f"round {rec.get('round')} {', '.join(steps)} from {src}" for src, steps in by_src.items()]
+    return "reused " + "; ".join(parts) if parts else ""

@@ -7,8 +7,15 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from activelo_dist.pipeline.reuse import (Hit, ReuseStore, evaluation_key, reuse_line, reuse_summary, scores_key,
-                                          training_key)
+from activelo_dist.pipeline.reuse import (
+    Hit,
+    ReuseStore,
+    evaluation_key,
+    reuse_line,
+    reuse_summary,
+    scores_key,
+    training_key,
+)
 
 CFG = {"model": {"a": 1}, "train": {"lr": 1e-3}, "preprocessing": {"n": 256}, "evaluation": {"split": "test"},
        "ais": {"h": 1}}

@@ -11,7 +11,6 @@ arguments; nothing deep inside the library receives the whole tree.
 from __future__ import annotations
 
 import logging
-import math
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -23,57 +22,34 @@ from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ConfigError
 from activelo_dist.redact import redact
 
-_STRICT_SCALARS = (bool, int, float)
-
 
 class _ScalarKindError(ValueError):
-    """A scalar of the wrong kind; carries the key so the message names its full path."""
+    """A value out of range for any setting; carries the key so the message names its full path."""
 
     def __init__(self, key: str, text: str):
         super().__init__(text)
         self.key = key
 
 
-class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _strict_scalars(cls, data: Any) -> Any:
-        """No silent coercion between scalar kinds: ``u: true`` is not 1, ``strict: "yes"`` is not True,
-        ``lr: "0.1"`` is not 0.1 (pydantic's lax mode would accept each). Ints are still floats."""
-        if not isinstance(data, dict):
-            return data
-        for name, value in data.items():
-            f = cls.model_fields.get(name)
-            if f is None or f.annotation not in _STRICT_SCALARS:
-                continue
-            want = f.annotation
-            ok = (isinstance(value, bool) if want is bool
-                  else isinstance(value, int) and not isinstance(value, bool) if want is int
-                  else isinstance(value, (int, float)) and not isinstance(value, bool))
-            if not ok:
-                raise _ScalarKindError(name, f"must be {want.__name__}, got {type(value).__name__} {value!r}")
-        for name, value in data.items():
-            why = _number_problem(value)
-            if why and name in cls.model_fields:
-                raise _ScalarKindError(name, why)
-        return data
-
-
 MAX_CONFIG_INT = 2**53  # larger integers are no count, size or seed this package uses
 
 
-def _number_problem(value: Any) -> str | None:
-    """Numbers in a config must be finite (no .inf/.nan) and integers of a sane size."""
-    for v in value if isinstance(value, (list, tuple)) else [value]:
-        if isinstance(v, bool):
-            continue
-        if isinstance(v, float) and not math.isfinite(v):
-            return f"must be a finite number, got {v!r}"
-        if isinstance(v, int) and abs(v) > MAX_CONFIG_INT:
-            return f"integer out of range (|value| <= 2**53), got one of {len(str(abs(v)))} digits"
-    return None
+class Section(BaseModel):
+    # strict: no silent coercion between scalar kinds (``u: true`` is not 1, ``strict: "yes"`` is not
+    # True, ``lr: "0.1"`` is not 0.1); ints are still floats. No .inf/.nan anywhere.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _sane_integers(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        for name, value in data.items():
+            for v in value if isinstance(value, (list, tuple)) else [value]:
+                if isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_CONFIG_INT and name in cls.model_fields:
+                    raise _ScalarKindError(name, "integer out of range (|value| <= 2**53), "
+                                                 f"got one of {len(str(abs(v)))} digits")
+        return data
 
 
 class StorageConfig(Section):
@@ -186,7 +162,7 @@ class TrainConfig(Section):
     lr: float = Field(1e-3, gt=0)
     lr_after: float = Field(1e-4, gt=0)
     lr_drop_epoch: int = Field(15, ge=0)  # in global epochs across rounds
-    betas: tuple[float, float] = (0.9, 0.99)
+    betas: tuple[float, float] = Field((0.9, 0.99), strict=False)  # a YAML list; items stay strict
     # Frame pairs per sequence used for training (stride over the consecutive pairs).
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)  # 0 = all
@@ -215,7 +191,7 @@ class ITSSConfig(Section):
     u: int = Field(6, ge=1)
     # Only sequences of this domain take part in ITSS (the paper's S_ge).
     domain: str = "general"
-    lambdas: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
+    lambdas: tuple[float, float, float, float, float] = Field((1.0, 1.0, 1.0, 1.0, 1.0), strict=False)
     n_intervals: int = Field(2, ge=1)
     # equal_count: sorted values cut into n equal-count groups (default); equal_width: n bins of
     # equal width over [min, max] (another reading of the paper; empty bins are an error).
@@ -459,6 +435,10 @@ def _deep_merge(base: dict, update: dict) -> dict:
     return out
 
 
+# pydantic's strict-mode error types, in the words the messages have always used
+_KIND_NAMES = {"bool_type": "bool", "int_type": "int", "float_type": "float", "string_type": "str"}
+
+
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = []
     for e in err.errors():
@@ -466,6 +446,11 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         err_obj = (e.get("ctx") or {}).get("error")
         if e["type"] == "extra_forbidden":
             lines.append(f"unknown key '{path}'")
+        elif e["type"] in _KIND_NAMES:
+            got = e.get("input")
+            lines.append(f"'{path}' must be {_KIND_NAMES[e['type']]}, got {type(got).__name__} {got!r}")
+        elif e["type"] == "finite_number":
+            lines.append(f"'{path}' must be a finite number, got {e.get('input')!r}")
         elif isinstance(err_obj, _ScalarKindError):
             lines.append(f"'{path + '.' if path else ''}{err_obj.key}' {err_obj}")
         elif e["type"] == "value_error":

@@ -295,22 +295,30 @@ class EvaluationConfig(Section):
     # A net's test sequences run this many at a time in lockstep (pair k of each in one forward
     # batch; the same poses, bit for bit); 1 = one sequence at a time.
     lockstep_sequences: int = Field(16, ge=1)
-    # Classical baselines `activelo run` evaluates once on the test split for Table I's classical
-    # rows (names as for `activelo baseline`; empty = none).
-    baselines: list[str] = []
-    # Classical baselines (`activelo baseline`). Range crop for the frame-to-frame ones (0 = none).
-    baseline_min_range_m: float = Field(0.0, ge=0)
-    baseline_max_range_m: float = Field(0.0, ge=0)
+
+
+class BaselinesConfig(Section):
+    """The classical baselines (`activelo baseline`, data/baselines.py; docs/evaluation.md)."""
+
+    # Methods `activelo run` evaluates once on the test split for Table I's classical rows
+    # (names as for `activelo baseline --method`; empty = none).
+    methods: list[str] = []
+    # Range crop of the input of the frame-to-frame methods (icp-*, vgicp; 0 = none).
+    min_range_m: float = Field(0.0, ge=0)
+    max_range_m: float = Field(0.0, ge=0)
+    # icp-po2po / icp-po2pl (open3d): voxel size, correspondence gate, target normals, iterations.
     icp_voxel_m: float = Field(0.3, gt=0)
     icp_max_correspondence_m: float = Field(1.0, gt=0)
     icp_normal_radius_m: float = Field(1.0, gt=0)
     icp_normal_max_nn: int = Field(30, ge=3)
     icp_max_iterations: int = Field(100, ge=1)
+    # vgicp (small_gicp).
     vgicp_downsampling_m: float = Field(0.25, gt=0)
     vgicp_voxel_resolution_m: float = Field(1.0, gt=0)
     vgicp_max_correspondence_m: float = Field(1.0, gt=0)
     vgicp_num_neighbors: int = Field(20, ge=3)
     vgicp_max_iterations: int = Field(20, ge=1)
+    # kiss-icp (its own pipeline): range crop, voxel size, KITTI's HDL-64 elevation fix.
     kiss_max_range_m: float = Field(100.0, gt=0)
     kiss_min_range_m: float = Field(0.0, ge=0)
     kiss_voxel_size_m: float = Field(0.0, ge=0)  # 0 = KISS-ICP's default max_range / 100
@@ -388,6 +396,7 @@ class Config(Section):
     ais: AISConfig = AISConfig()
     strategy: StrategyConfig = StrategyConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
+    baselines: BaselinesConfig = BaselinesConfig()
     tracking: TrackingConfig = TrackingConfig()
     ray: RayConfig = RayConfig()
     compare: CompareConfig = CompareConfig()
@@ -435,6 +444,12 @@ def _deep_merge(base: dict, update: dict) -> dict:
     return out
 
 
+# Keys that moved to a section of their own: an old config is told where each went.
+_MOVED = {"evaluation.baselines": "baselines.methods", "evaluation.baseline_min_range_m": "baselines.min_range_m",
+          "evaluation.baseline_max_range_m": "baselines.max_range_m"}
+_MOVED |= {f"evaluation.{k}": f"baselines.{k}" for k in BaselinesConfig.model_fields if k.startswith(("icp_", "vgicp_", "kiss_"))}
+
+
 # pydantic's strict-mode error types, in the words the messages have always used
 _KIND_NAMES = {"bool_type": "bool", "int_type": "int", "float_type": "float", "string_type": "str"}
 
@@ -445,7 +460,8 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         path = ".".join(str(p) for p in e["loc"])
         err_obj = (e.get("ctx") or {}).get("error")
         if e["type"] == "extra_forbidden":
-            lines.append(f"unknown key '{path}'")
+            moved = _MOVED.get(path)
+            lines.append(f"unknown key '{path}'" + (f" (now '{moved}')" if moved else ""))
         elif e["type"] in _KIND_NAMES:
             got = e.get("input")
             lines.append(f"'{path}' must be {_KIND_NAMES[e['type']]}, got {type(got).__name__} {got!r}")

@@ -17,7 +17,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from activelo_dist.config import EvaluationConfig  # noqa: E402
+from activelo_dist.config import BaselinesConfig  # noqa: E402
 from activelo_dist.core.metrics import pair_errors  # noqa: E402
 from activelo_dist.data.baselines import BASELINES, baseline_params, get_baseline  # noqa: E402
 from activelo_dist.data.kitti import KittiSequence  # noqa: E402
@@ -31,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
     seqs = [KittiSequence(args.kitti, s) for s in args.sequences]
     scans = {s.sequence_id: [p for _, p in s.iter_scans()] for s in seqs}  # read once, outside the timing
-    ev = EvaluationConfig()
+    ev = BaselinesConfig()
     print(f"{'method':<10} {'scans':>6} {'wall_s':>8} {'s/scan':>8} {'RPE_t[m]':>9} {'RPE_r[deg]':>10}")
     for method in args.methods:
         n, wall, et, er = 0, 0.0, [], []

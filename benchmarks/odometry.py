@@ -105,7 +105,7 @@ def main() -> None:
             t0 = clock()
             parts: dict = {}
             if m in BASELINES:
-                odo = get_baseline(m, baseline_params(m, cfg.evaluation))
+                odo = get_baseline(m, baseline_params(m, cfg.baselines))
                 T = odo.run(seq.iter_scans(frames))
             elif m == "net-f2f":
                 assert scans is not None

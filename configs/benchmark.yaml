@@ -46,8 +46,8 @@ strategy:
   epochs_round: 2
   epochs_full: 10
   lr_drop_after_init: true
-evaluation:
-  baselines: [icp-po2po, icp-po2pl, kiss-icp, vgicp]
+baselines:
+  methods: [icp-po2po, icp-po2pl, kiss-icp, vgicp]
 tracking:
   experiment: benchmark
 # The analysis, fixed before the run (docs/results.md "Primary endpoint and analysis plan"; the

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from activelo_dist.config import EvaluationConfig
+from activelo_dist.config import BaselinesConfig
 from activelo_dist.core.metrics import pair_errors
 from activelo_dist.core.se3 import (
     euler_to_rotation,
@@ -76,7 +76,7 @@ def test_registry_keys_and_validation():
     assert set(BASELINES) == {"icp-po2po", "icp-po2pl", "kiss-icp", "vgicp"}
     with pytest.raises(ConfigError, match="unknown baseline method 'loam'"):
         get_baseline("loam")
-    ev = EvaluationConfig()
+    ev = BaselinesConfig()
     for method in BASELINES:
         odom = get_baseline(method, baseline_params(method, ev))
         assert odom.name == method
@@ -85,7 +85,7 @@ def test_registry_keys_and_validation():
 @pytest.mark.parametrize("method", sorted(BASELINES))
 def test_baseline_recovers_known_motion(method, scene_scans):
     T_gt, scans = scene_scans
-    T_est = get_baseline(method, baseline_params(method, EvaluationConfig())).run(scans)
+    T_est = get_baseline(method, baseline_params(method, BaselinesConfig())).run(scans)
     assert T_est.shape == (5, 4, 4)
     np.testing.assert_allclose(T_est[0], np.eye(4), atol=1e-12)
     pt, pr = pair_errors(T_gt, T_est)
@@ -106,7 +106,7 @@ def test_run_on_kitti_layout_in_lidar_frame(tmp_path):
         write_scan(tmp_path, "s0", f, np.c_[transform_points(se3_inverse(T), P), np.zeros(len(P))])
     seq = KittiSequence(tmp_path, "s0")
     np.testing.assert_allclose(seq.poses, T_gt, atol=1e-8)
-    T_est = run_baseline_sequence("icp-po2pl", baseline_params("icp-po2pl", EvaluationConfig()), tmp_path, "s0")
+    T_est = run_baseline_sequence("icp-po2pl", baseline_params("icp-po2pl", BaselinesConfig()), tmp_path, "s0")
     pt, pr = pair_errors(seq.poses[seq.scan_frames], T_est)
     assert pt.max() < 0.01 and pr.max() < 0.02
 
@@ -127,7 +127,7 @@ def test_kitti_po2pl_per_pair_error(kitti_root):
     (a 22 % slope) while the scans show a level road; every registration method agrees on the
     level road, so there we check that the error is that vertical step and nothing else.
     """
-    params = baseline_params("icp-po2pl", EvaluationConfig())
+    params = baseline_params("icp-po2pl", BaselinesConfig())
     all_t, all_r = [], []
     for sid in [f"{i:02d}" for i in range(1, 11)]:
         seq = KittiSequence(kitti_root, sid)

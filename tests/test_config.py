@@ -23,6 +23,20 @@ def test_unknown_key_rejected_with_path(tmp_path):
         load_config([p])
 
 
+def test_a_baseline_setting_of_the_old_evaluation_section_says_where_it_went(tmp_path):
+    p = tmp_path / "old.yaml"
+    p.write_text("evaluation:\n  baselines: [kiss-icp]\n  icp_voxel_m: 0.5\n  baseline_max_range_m: 50\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([p])
+    msg = str(err.value)
+    assert "unknown key 'evaluation.baselines' (now 'baselines.methods')" in msg
+    assert "unknown key 'evaluation.icp_voxel_m' (now 'baselines.icp_voxel_m')" in msg
+    assert "unknown key 'evaluation.baseline_max_range_m' (now 'baselines.max_range_m')" in msg
+    p.write_text("baselines:\n  methods: [kiss-icp]\n  icp_voxel_m: 0.5\n  max_range_m: 50\n")
+    cfg = load_config([p])
+    assert cfg.baselines.methods == ["kiss-icp"] and cfg.baselines.icp_voxel_m == 0.5 and cfg.baselines.max_range_m == 50
+
+
 def test_wrong_type_names_key(tmp_path):
     with pytest.raises(ConfigError, match=r"'ais\.h'"):
         load_config(None, ["ais.h=many"])

@@ -102,7 +102,7 @@ def test_baseline_json_schema_and_pose_file_roundtrip(short_catalog, tmp_path):
         assert s["rpe_t"] < 0.02 and s["rpe_r"] < 0.05
         # The written file is in the camera frame of the ground truth; read back it is the prediction.
         seq = KittiSequence(root, sid)
-        T_pred = run_baseline_sequence("icp-po2pl", baseline_params("icp-po2pl", cfg.evaluation), root, sid)
+        T_pred = run_baseline_sequence("icp-po2pl", baseline_params("icp-po2pl", cfg.baselines), root, sid)
         T_back = cam_to_lidar(load_poses_file(s["pose_file"]), seq.Tr)
         np.testing.assert_allclose(T_back, T_pred, atol=1e-7)
         np.testing.assert_allclose(load_poses_file(s["gt_pose_file"]), seq.poses_cam[seq.scan_frames], atol=1e-8)

@@ -21,7 +21,7 @@ def seeded_run(tiny_pool, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("seeds")
     text = TINY_LOOP_CONFIG.replace("{experiment}", "seeds").format(root=tmp / "root", catalog=tiny_pool)
     text = text.replace("  names: [activelo]\n", "  names: [activelo, srl, random]\n  seeds: [0, 1]\n")
-    text += "evaluation:\n  baselines: [kiss-icp]\n"
+    text += "baselines:\n  methods: [kiss-icp]\n"
     cfg = tmp / "cfg.yaml"
     cfg.write_text(text)
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI")}

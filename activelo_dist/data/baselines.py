@@ -263,34 +263,34 @@ BASELINES: dict[str, type[Odometry]] = {
 }
 
 
-def baseline_params(method: str, ev) -> dict:
-    """Plain constructor arguments of ``method`` from an ``EvaluationConfig`` section."""
+def baseline_params(method: str, bl) -> dict:
+    """Plain constructor arguments of ``method`` from the ``baselines`` config section."""
     check_method(method)
     if method in ("icp-po2po", "icp-po2pl"):
         return {
-            "voxel_size_m": ev.icp_voxel_m,
-            "max_correspondence_m": ev.icp_max_correspondence_m,
-            "normal_radius_m": ev.icp_normal_radius_m,
-            "normal_max_nn": ev.icp_normal_max_nn,
-            "max_iterations": ev.icp_max_iterations,
-            "min_range_m": ev.baseline_min_range_m,
-            "max_range_m": ev.baseline_max_range_m,
+            "voxel_size_m": bl.icp_voxel_m,
+            "max_correspondence_m": bl.icp_max_correspondence_m,
+            "normal_radius_m": bl.icp_normal_radius_m,
+            "normal_max_nn": bl.icp_normal_max_nn,
+            "max_iterations": bl.icp_max_iterations,
+            "min_range_m": bl.min_range_m,
+            "max_range_m": bl.max_range_m,
         }
     if method == "vgicp":
         return {
-            "downsampling_m": ev.vgicp_downsampling_m,
-            "voxel_resolution_m": ev.vgicp_voxel_resolution_m,
-            "max_correspondence_m": ev.vgicp_max_correspondence_m,
-            "num_neighbors": ev.vgicp_num_neighbors,
-            "max_iterations": ev.vgicp_max_iterations,
-            "min_range_m": ev.baseline_min_range_m,
-            "max_range_m": ev.baseline_max_range_m,
+            "downsampling_m": bl.vgicp_downsampling_m,
+            "voxel_resolution_m": bl.vgicp_voxel_resolution_m,
+            "max_correspondence_m": bl.vgicp_max_correspondence_m,
+            "num_neighbors": bl.vgicp_num_neighbors,
+            "max_iterations": bl.vgicp_max_iterations,
+            "min_range_m": bl.min_range_m,
+            "max_range_m": bl.max_range_m,
         }
     return {
-        "max_range_m": ev.kiss_max_range_m,
-        "min_range_m": ev.kiss_min_range_m,
-        "voxel_size_m": ev.kiss_voxel_size_m,
-        "correct_kitti_scan": ev.kiss_correct_kitti_scan,
+        "max_range_m": bl.kiss_max_range_m,
+        "min_range_m": bl.kiss_min_range_m,
+        "voxel_size_m": bl.kiss_voxel_size_m,
+        "correct_kitti_scan": bl.kiss_correct_kitti_scan,
     }
 
 

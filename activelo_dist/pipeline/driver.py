@@ -487,7 +487,8 @@ class ActiveLoop:
 
 def evaluation_key(cfg: Config, catalog_path: Path) -> str:
     """Identifies an evaluation's inputs beside the predictor: the catalog and the evaluation settings."""
-    blob = json.dumps({"ev": config_to_dict(cfg)["evaluation"], "cat": str(catalog_path)}, sort_keys=True)
+    tree = config_to_dict(cfg)  # the baseline settings too (they were part of the evaluation section)
+    blob = json.dumps({"ev": tree["evaluation"], "bl": tree["baselines"], "cat": str(catalog_path)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:10]
 
 
@@ -578,16 +579,16 @@ def check_budget(cfg: Config, catalog_path: Path) -> None:
 
 
 def run_baselines(cfg: Config, catalog_path: Path, progress: ProgressWriter | None = None) -> list[dict]:
-    """The classical rows of Table I: every ``evaluation.baselines`` method on the test split, once.
+    """The classical rows of Table I: every ``baselines.methods`` method on the test split, once.
 
-    Results are kept under ``<storage.root>/baselines/`` keyed by the catalog and the evaluation
-    settings, so a resumed or repeated job reuses them; each is logged as one MLflow run."""
+    Results are kept under ``<storage.root>/baselines/`` keyed by the catalog, the evaluation
+    and the baseline settings, so a resumed or repeated job reuses them; each is logged as one MLflow run."""
     from activelo_dist.pipeline.evaluate import evaluate_baseline, write_result
     from activelo_dist.pipeline.tracking import log_baseline
 
     out = []
     key = evaluation_key(cfg, catalog_path)
-    for method in cfg.evaluation.baselines:  # names checked by run_active_loop before any work
+    for method in cfg.baselines.methods:  # names checked by run_active_loop before any work
         path = cfg.root_path() / "baselines" / f"{method}-{key}.json"
         if path.is_file():
             res = json.loads(path.read_text())
@@ -663,7 +664,7 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
 
     for name in cfg.strategy.names:
         get_strategy(name)  # unknown names fail before any work
-    for method in cfg.evaluation.baselines:
+    for method in cfg.baselines.methods:
         check_method(method)
     if "://" in cfg.storage.root:
         raise ConfigError(

@@ -193,7 +193,7 @@ def baseline_predictor(cfg: Config, method: str) -> BaselinePredictor:
     from activelo_dist.data.baselines import baseline_params
 
     return BaselinePredictor(label=method, point_columns=cfg.data.point_columns, method=method,
-                             baseline_params=baseline_params(method, cfg.evaluation))
+                             baseline_params=baseline_params(method, cfg.baselines))
 
 
 def files_predictor(cfg: Config, poses_dir: str | Path, label: str = "") -> FilesPredictor:

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from activelo_dist.core.trajectory_params import TrajectoryParams
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ConfigError
 from activelo_dist.redact import redact
@@ -51,6 +53,17 @@ class Section(BaseModel):
                                                  f"got one of {len(str(abs(v)))} digits")
         return data
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        """This type from the keys of ``d`` it has, validated; the others are ignored (a checkpoint's
+        metadata written by another version, the dump of a wider section)."""
+        return cls.model_validate({k: v for k, v in d.items() if k in cls.model_fields})
+
+    @classmethod
+    def of(cls, *sections: BaseModel) -> Self:
+        """The settings of this type taken from config sections that hold them (``NetParams.of(cfg.model)``)."""
+        return cls.from_dict({k: getattr(sec, k) for sec in sections for k in type(sec).model_fields})
+
 
 class StorageConfig(Section):
     # Local folder (default) or a shared path (NFS mount; s3://… through pyarrow.fs on a cluster).
@@ -67,13 +80,22 @@ class StorageConfig(Section):
         return v
 
 
-class DataConfig(Section):
-    # Catalog of the pool/test sequences (parquet). Empty: <storage.root>/pool/catalog.parquet.
-    catalog: str = ""
+# The trajectory nodes' and edge speeds' defaults live in core (core/trajectory.py explains each).
+_TRAJECTORY = TrajectoryParams()
+
+
+class ScanFormat(Section):
+    """How the drives are recorded (the ``data`` section's; ITSS features depend on them too)."""
+
     # Columns per point in velodyne .bin files (4: x y z intensity; 5 adds a ring column).
     point_columns: int = Field(4, ge=3)
     # LiDAR frame rate r in Hz (paper Eq. 3).
-    lidar_rate_hz: float = Field(10.0, gt=0)
+    lidar_rate_hz: float = Field(_TRAJECTORY.lidar_rate_hz, gt=0)
+
+
+class DataConfig(ScanFormat):
+    # Catalog of the pool/test sequences (parquet). Empty: <storage.root>/pool/catalog.parquet.
+    catalog: str = ""
     # KITTI poses folder used by synthetic presets that replay real trajectories.
     # "auto": ../shared/data/kitti/poses where it exists (else quickstart uses procedural drives).
     kitti_poses: str = "auto"
@@ -84,7 +106,12 @@ class DataConfig(Section):
     strict: bool = False
 
 
-class PreprocessingConfig(Section):
+class PreprocessParams(Section):
+    """What a preprocessed scan depends on (data/preprocess.py): its cache key, stored in checkpoints
+    as ``preprocess``."""
+
+    model_config = ConfigDict(frozen=True)
+
     # Range crop (m) around the sensor, then optional ground removal below ground_height_m (z, sensor frame).
     min_range_m: float = Field(1.0, ge=0)
     max_range_m: float = Field(60.0, gt=0)
@@ -103,7 +130,12 @@ class PreprocessingConfig(Section):
     # as the dense target the net's finest level and the loss match against (0 = off: the
     # target's n_points sample only).
     dense_max_points: int = Field(32768, ge=0)
-    cache: bool = True
+
+
+class PreprocessingConfig(PreprocessParams):
+    model_config = ConfigDict(frozen=False)
+
+    cache: bool = True  # preprocessed scans kept under <storage.root>/cache/<PreprocessParams hash>/
 
 
 class LocalMapConfig(Section):
@@ -120,8 +152,11 @@ class LocalMapConfig(Section):
     gate_max_m: float = Field(0.0, ge=0)  # 0 = the checkpoint's dense_max_corr_m
 
 
-class ModelConfig(Section):
-    # HPPLO-Net-style pyramid (docs/model.md). Defaults are the fast CPU setting; paper_scale in docs.
+class NetParams(Section):
+    """The net's settings (model/net.py): ``OdometryNet``'s arguments, stored in checkpoints as
+    ``model_config``. HPPLO-Net-style pyramid (docs/model.md); the defaults are the fast CPU
+    setting, paper_scale in docs."""
+
     levels: int = Field(2, ge=1, le=5)
     feature_dim: int = Field(16, ge=4)
     knn: int = Field(8, ge=2)  # neighbours of the feature graphs
@@ -130,30 +165,46 @@ class ModelConfig(Section):
     min_level_points: int = Field(32, ge=8)
     coarse_layers: int = Field(2, ge=1)  # edge layers at the coarsest level
     edge_levels: int = Field(1, ge=1)  # levels (from the coarsest) with kNN edge layers; finer: point-wise
-    # Extra correspondence + solve passes at the finest level: 1 = better poses, ~25 % slower.
+    # Extra correspondence + solve passes at the finest level (re-found neighbours, own weights):
+    # 1 = better poses, ~25 % slower.
     refine_steps: int = Field(0, ge=0)
     # Extra passes at the coarsest level (cheaper; helps large motions).
     coarse_steps: int = Field(0, ge=0)
-    # Weight-shared dense refinement iterations at the finest level (0 = off), their gate (m).
+    # Weight-shared dense refinement iterations at the finest level against the dense target
+    # (0 = off), and their gate (m): farther correspondences get no weight (as ICP's).
     dense_iterations: int = Field(8, ge=0)
     dense_max_corr_m: float = Field(1.0, gt=0)
     # Inference stops a pair's dense iterations once its update is below these (training runs all).
     dense_tol_m: float = Field(1e-4, ge=0)
     dense_tol_rad: float = Field(1e-5, ge=0)
+    damping: float = Field(1e-6, ge=0)  # Marquardt damping of the 6x6 solve (relative to each diagonal entry)
+    solver_iterations: int = Field(1, ge=1)  # Gauss-Newton steps per level
+    normal_knn: int = Field(12, ge=3)  # only when no normals are given
+    # Initial softness of the geometric correspondence term per level (m), coarse -> fine.
+    sigma_coarse_m: float = Field(2.0, gt=0)
+    sigma_fine_m: float = Field(0.5, gt=0)
+
+
+class ModelConfig(NetParams):
     # Starting pose of each pair at inference: the previous pair's predicted motion, or identity.
     init: Literal["constant_velocity", "identity"] = "constant_velocity"
     # Inference (evaluate, odometry): each scan against the previous one, or against a local map of
     # the past registered scans (training and AIS scoring stay frame to frame).
     inference: Literal["frame_to_frame", "local_map"] = "frame_to_frame"
     local_map: LocalMapConfig = LocalMapConfig()
-    damping: float = Field(1e-6, ge=0)  # Marquardt damping of the 6x6 solve (relative to each diagonal entry)
-    solver_iterations: int = Field(1, ge=1)  # Gauss-Newton steps per level
-    normal_knn: int = Field(12, ge=3)  # only when no normals are given
-    sigma_coarse_m: float = Field(2.0, gt=0)
-    sigma_fine_m: float = Field(0.5, gt=0)
 
 
-class TrainConfig(Section):
+class LossParams(Section):
+    """The unsupervised loss (model/loss.py): trimmed Huber point-to-plane at every level, plus an
+    optional supervised pose term."""
+
+    supervised_weight: float = Field(0.0, ge=0)
+    huber_delta_m: float = Field(0.1, gt=0)
+    max_corr_dist_m: float = Field(2.0, gt=0)
+    level_decay: float = Field(0.5, gt=0)
+
+
+class TrainConfig(LossParams):
     num_workers: int = Field(1, ge=1)
     # CPUs per Ray Train worker; torch threads per worker = max(1, int(cpus_per_worker)).
     cpus_per_worker: float = Field(1.0, gt=0)
@@ -166,7 +217,6 @@ class TrainConfig(Section):
     # Frame pairs per sequence used for training (stride over the consecutive pairs).
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)  # 0 = all
-    supervised_weight: float = Field(0.0, ge=0)
     # Rigid augmentation of the source scan (model/augment.py): yaw ~ U(-aug_yaw_deg, aug_yaw_deg),
     # translation ~ N(0, aug_translation_m) per horizontal axis. 0 turns it off.
     aug_yaw_deg: float = Field(5.0, ge=0)
@@ -176,10 +226,6 @@ class TrainConfig(Section):
     init_perturb_prob: float = Field(0.5, ge=0, le=1)
     init_perturb_m: float = Field(0.1, ge=0)
     init_perturb_deg: float = Field(0.5, ge=0)
-    # Unsupervised loss: trimmed Huber point-to-plane at every level (model/loss.py).
-    huber_delta_m: float = Field(0.1, gt=0)
-    max_corr_dist_m: float = Field(2.0, gt=0)
-    level_decay: float = Field(0.5, gt=0)
     max_failures: int = Field(2, ge=0)
     checkpoints_to_keep: int = Field(2, ge=1)
     # Preprocessed scans (+ their graphs) kept in each worker's memory across epochs.
@@ -187,7 +233,54 @@ class TrainConfig(Section):
     seed: int = 0
 
 
-class ITSSConfig(Section):
+class FeatureSettings(Section):
+    """What a sequence's ITSS features depend on beside the scan format (the ``itss`` section's;
+    recorded in features.parquet)."""
+
+    # Trajectory nodes (core/trajectory.py explains each default): resample the path every
+    # resample_step_m, heading change over window_m, node where it exceeds turn_threshold_deg,
+    # nodes closer than nms_radius_m merged, steps below stop_gate_m (jitter at stops) ignored.
+    resample_step_m: float = Field(_TRAJECTORY.resample_step_m, gt=0)
+    window_m: float = Field(_TRAJECTORY.window_m, gt=0)
+    turn_threshold_deg: float = Field(_TRAJECTORY.turn_threshold_deg, gt=0, lt=180)
+    nms_radius_m: float = Field(_TRAJECTORY.nms_radius_m, gt=0)
+    stop_gate_m: float = Field(_TRAJECTORY.stop_gate_m, ge=0)
+    outlier_eps_m: float = Field(0.3, gt=0)  # ε of Eq. 6
+    # Scan pairs (f, f + stride) on the chain f0, f0 + stride, …; 0 pairs = every pair of the
+    # chain, else that many, evenly spread.
+    frame_stride: int = Field(1, ge=1)
+    max_scan_pairs: int = Field(0, ge=0)
+    # Trajectory of the features (Eq. 1-5, 9): "auto" ground truth where it exists, else the estimate
+    # of `activelo data trajectories`; "gt" / "estimated" only that one (a sequence without it is excluded).
+    trajectory_source: Literal["auto", "gt", "estimated"] = "auto"
+
+
+class FeatureParams(FeatureSettings, ScanFormat):
+    """Everything that determines a sequence's ITSS features (data/features_io.py): the ``itss``
+    section's ``FeatureSettings`` and the ``data`` section's ``ScanFormat``."""
+
+    model_config = ConfigDict(frozen=True)
+
+    @classmethod
+    def from_sections(cls, itss: ITSSConfig, data: DataConfig) -> FeatureParams:
+        return cls.of(itss, data)
+
+    def trajectory(self) -> TrajectoryParams:
+        return TrajectoryParams(**{k: getattr(self, k) for k in TrajectoryParams.__dataclass_fields__})
+
+    def as_dict(self) -> dict:
+        return self.model_dump()
+
+    def hash(self) -> str:
+        from activelo_dist.core.trajectory import params_hash
+
+        d = self.as_dict()
+        if d["trajectory_source"] == "auto":  # the one behaviour before the key existed: same caches
+            del d["trajectory_source"]
+        return params_hash(d)
+
+
+class ITSSConfig(FeatureSettings):
     u: int = Field(6, ge=1)
     # Only sequences of this domain take part in ITSS (the paper's S_ge).
     domain: str = "general"
@@ -197,28 +290,14 @@ class ITSSConfig(Section):
     # equal width over [min, max] (another reading of the paper; empty bins are an error).
     interval_kind: Literal["equal_count", "equal_width"] = "equal_count"
     normalisation: Literal["robust", "minmax", "none"] = "robust"
-    outlier_eps_m: float = Field(0.3, gt=0)
-    frame_stride: int = Field(1, ge=1)
-    max_scan_pairs: int = Field(0, ge=0)  # 0 = all
     budget_kind: Literal["sequences", "frames", "metres"] = "sequences"
     budget: float = 0.0
     time_limit_s: float = Field(30.0, gt=0)
     # Relative MIP gap at which the budgeted (knapsack) solve stops.
     mip_rel_gap: float = Field(1e-4, ge=0)
-    # Trajectory nodes (core/trajectory.py explains each default): resample the path every
-    # resample_step_m, heading change over window_m, node where it exceeds turn_threshold_deg,
-    # nodes closer than nms_radius_m merged, steps below stop_gate_m (jitter at stops) ignored.
-    resample_step_m: float = Field(1.0, gt=0)
-    window_m: float = Field(20.0, gt=0)
-    turn_threshold_deg: float = Field(30.0, gt=0, lt=180)
-    nms_radius_m: float = Field(20.0, gt=0)
-    stop_gate_m: float = Field(0.2, ge=0)
     # Where features.parquet is cached: "" = beside the selection output; "root" = under
     # <storage.root>/features/<catalog+params hash>/.
     features_cache: Literal["", "root"] = ""
-    # Trajectory of the features (Eq. 1-5, 9): "auto" ground truth where it exists, else the estimate
-    # of `activelo data trajectories`; "gt" / "estimated" only that one (a sequence without it is excluded).
-    trajectory_source: Literal["auto", "gt", "estimated"] = "auto"
 
 
 class AISConfig(Section):

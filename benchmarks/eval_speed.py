@@ -41,7 +41,7 @@ def main() -> None:
     torch.manual_seed(0)
     cfg = load_config([], args.overrides)
     model = build_model(cfg.model).eval()
-    meta = {"preprocess": preprocess_params(cfg.preprocessing).to_dict()}
+    meta = {"preprocess": preprocess_params(cfg.preprocessing).model_dump()}
     root = str(args.kitti)
     seqs = [(root, s) for s in args.sequences.split(",")]
     pairs = sum(KittiSequence(root, s).n_scans - 1 for _, s in seqs)

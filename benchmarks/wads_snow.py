@@ -79,7 +79,7 @@ def main() -> None:
     scans = load_wads(wads)
     prepared = []
     for name, xyz, lab in scans:
-        s = preprocess_scan(xyz, **{**params.to_dict(), "seed": frame_seed(params.seed, "wads36", int(name))})
+        s = preprocess_scan(xyz, **{**params.model_dump(), "seed": frame_seed(params.seed, "wads36", int(name))})
         _, nn = cKDTree(xyz).query(s["xyz"].astype(np.float64))
         s["snow"] = lab[nn] == SNOW
         prepared.append(with_tree(s))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
 import numpy as np
 import pytest
 import torch
@@ -265,7 +263,7 @@ def test_training_drives_loss_down_and_pose_error_below_identity():
     S, T, nS, nT, G = make_pairs(32, 384, seed=6)
     Se, Te, nSe, nTe, Ge = make_pairs(8, 384, seed=7)
     torch.manual_seed(0)
-    net = OdometryNet(**asdict(model_params(load_config().model)))  # the CPU default
+    net = OdometryNet(**model_params(load_config().model).model_dump())  # the CPU default
     opt = torch.optim.Adam(net.parameters(), lr=1e-3, betas=(0.9, 0.99))
     lp = LossParams()
 
@@ -364,7 +362,7 @@ def test_predict_sequence_integrates_consecutive_predictions(tmp_path):
     for f, P in enumerate(poses):
         write_scan(root, "s0", f, np.c_[scan_from(world, P, 3000, f), np.zeros(3000)].astype(np.float32))
     net = small_net().eval()
-    pre = PreprocessParams(n_points=256, voxel_size_m=0.3).to_dict()
+    pre = PreprocessParams(n_points=256, voxel_size_m=0.3).model_dump()
     _save(net, tmp_path / "ck", pre)
     model, meta = load_checkpoint(tmp_path / "ck")
     cache = ScanCache(tmp_path / "cache", PreprocessParams.from_dict(pre))

@@ -17,6 +17,7 @@ from activelo_dist.data.preprocess import (
     eig_sym3,
     estimate_normals,
     frame_seed,
+    params_key,
     preprocess_params,
     preprocess_scan,
     voxel_downsample,
@@ -147,9 +148,9 @@ def test_params_from_config_and_hash():
     cfg = load_config(None, ["preprocessing.n_points=128", "preprocessing.voxel_size_m=0.5"])
     p = preprocess_params(cfg.preprocessing)
     assert isinstance(p, PreprocessParams) and p.n_points == 128 and p.voxel_size_m == 0.5
-    assert p.key() == preprocess_params(cfg.preprocessing).key()
-    assert p.key() != PreprocessParams(n_points=129, voxel_size_m=0.5).key()
-    assert PreprocessParams.from_dict({**p.to_dict(), "unknown": 1}) == p
+    assert params_key(p) == params_key(preprocess_params(cfg.preprocessing))
+    assert params_key(p) != params_key(PreprocessParams(n_points=129, voxel_size_m=0.5))
+    assert PreprocessParams.from_dict({**p.model_dump(), "unknown": 1}) == p
 
 
 def test_scan_cache_computes_once_and_notices_a_rewritten_scan(tmp_path):
@@ -161,7 +162,7 @@ def test_scan_cache_computes_once_and_notices_a_rewritten_scan(tmp_path):
     assert not path.exists() and not cache.has(root, "a", 0)
     first = cache.get(root, "a", 0)
     assert path.is_file() and cache.has(root, "a", 0)
-    assert path.parent.parent.parent.name == params.key()
+    assert path.parent.parent.parent.name == params_key(params)
     assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
     mtime = path.stat().st_mtime_ns
     again = cache.get(root, "a", 0)

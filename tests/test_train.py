@@ -8,6 +8,7 @@ import re
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 
 from activelo_dist.config import load_config
 from activelo_dist.core.se3 import euler_to_rotation, make_se3, se3_inverse, transform_points
@@ -161,10 +162,12 @@ def test_worker_config_is_typed_and_rejects_unknown_keys(tmp_path):
 
     cfg = load_config([], [f"storage.root={tmp_path}", "train.seed=7"])
     wc = loop_config(cfg, 3, None, None)
-    assert wc.seed == 7 and wc.target_epoch == 3 and wc.mlflow_uri is None
-    assert WorkerConfig.from_dict(wc.to_dict()) == wc  # what Ray Train carries to the worker
-    with pytest.raises(TypeError, match="bath_size"):
-        WorkerConfig.from_dict({**wc.to_dict(), "bath_size": 8})
+    assert wc.train.seed == 7 and wc.target_epoch == 3 and wc.mlflow_uri is None
+    assert WorkerConfig.model_validate(wc.model_dump()) == wc  # what Ray Train carries to the worker
+    with pytest.raises(ValidationError, match="bath_size"):
+        WorkerConfig.model_validate({**wc.model_dump(), "bath_size": 8})
+    with pytest.raises(ValidationError, match="bath_size"):
+        WorkerConfig.model_validate({**wc.model_dump(), "train": {**wc.train.model_dump(), "bath_size": 8}})
 
 
 def test_epoch_statistics_combine_by_name_weighted_by_pairs():

@@ -11,17 +11,15 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from activelo_dist.config import FeatureParams
 from activelo_dist.core.se3 import se3_inverse
 from activelo_dist.core.trajectory import (
-    TrajectoryParams,
     outlier_proportion,
     pair_outliers,
-    params_hash,
     scan_pair_plan,
     trajectory_features,
 )
@@ -34,71 +32,21 @@ if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the con
 logger = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class FeatureParams:
-    """Everything that determines a sequence's features (recorded in features.parquet)."""
-
-    resample_step_m: float = 1.0
-    window_m: float = 20.0
-    turn_threshold_deg: float = 30.0
-    nms_radius_m: float = 20.0
-    stop_gate_m: float = 0.2
-    lidar_rate_hz: float = 10.0
-    outlier_eps_m: float = 0.3  # ε of Eq. 6
-    frame_stride: int = 1  # scan pairs (f, f + stride) on the chain f0, f0 + stride, …
-    max_scan_pairs: int = 0  # 0 = every pair of the chain; else that many, evenly spread
-    point_columns: int = 4
-    # where the trajectory comes from: "auto" ground truth where it exists, else an estimate
-    # (poses_est/<method>/); "gt" only the pose file; "estimated" only an estimate
-    trajectory_source: str = "auto"
-
-    def trajectory(self) -> TrajectoryParams:
-        return TrajectoryParams(
-            resample_step_m=self.resample_step_m,
-            window_m=self.window_m,
-            turn_threshold_deg=self.turn_threshold_deg,
-            nms_radius_m=self.nms_radius_m,
-            stop_gate_m=self.stop_gate_m,
-            lidar_rate_hz=self.lidar_rate_hz,
-        )
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
-    def hash(self) -> str:
-        d = self.as_dict()
-        if d["trajectory_source"] == "auto":  # the one behaviour before the key existed: same caches
-            del d["trajectory_source"]
-        return params_hash(d)
-
-    @classmethod
-    def from_any(cls, params: FeatureParams | dict | None) -> FeatureParams:
-        if params is None:
-            return cls()
-        if isinstance(params, FeatureParams):
-            return params
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(params) - names)
-        if unknown:
-            raise ValueError(f"unknown feature parameters {unknown}; expected a subset of {sorted(names)}")
-        return cls(**params)
+def feature_params(params: FeatureParams | dict | None) -> FeatureParams:
+    """``FeatureParams`` as given, from a dict of some of its keys (the others: defaults), or the defaults."""
+    if params is None:
+        return FeatureParams()
+    if isinstance(params, FeatureParams):
+        return params
+    unknown = sorted(set(params) - set(FeatureParams.model_fields))
+    if unknown:
+        raise ValueError(f"unknown feature parameters {unknown}; expected a subset of {sorted(FeatureParams.model_fields)}")
+    return FeatureParams.model_validate(params)
 
 
 def feature_params_from_config(itss_cfg: ITSSConfig, data_cfg: DataConfig) -> FeatureParams:
-    """Factory: unpack the itss and data config sections into plain parameters."""
-    return FeatureParams(
-        resample_step_m=itss_cfg.resample_step_m,
-        window_m=itss_cfg.window_m,
-        turn_threshold_deg=itss_cfg.turn_threshold_deg,
-        nms_radius_m=itss_cfg.nms_radius_m,
-        stop_gate_m=itss_cfg.stop_gate_m,
-        lidar_rate_hz=data_cfg.lidar_rate_hz,
-        outlier_eps_m=itss_cfg.outlier_eps_m,
-        frame_stride=itss_cfg.frame_stride,
-        max_scan_pairs=itss_cfg.max_scan_pairs,
-        point_columns=data_cfg.point_columns,
-        trajectory_source=itss_cfg.trajectory_source,
-    )
+    """Factory: the feature settings of the itss and data config sections."""
+    return FeatureParams.from_sections(itss_cfg, data_cfg)
 
 
 def sequence_outliers(seq: KittiSequence, params: FeatureParams, T_world_lidar: np.ndarray | None = None) -> dict:
@@ -145,7 +93,7 @@ def sequence_features(root, sequence_id: str, params: FeatureParams | dict | Non
     ``trajectory_source`` of the row says which ("gt" or "estimated:<method>"). Pool-level scores
     (F_Var, F_Impor) are added later over the whole pool.
     """
-    p = FeatureParams.from_any(params)
+    p = feature_params(params)
     seq = KittiSequence(root, str(sequence_id), p.point_columns)
     T_world_lidar, source = seq.trajectory(p.trajectory_source)
     if len(T_world_lidar) < 2:

@@ -32,12 +32,12 @@ import hashlib
 import json
 import logging
 import os
-from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from activelo_dist.config import PreprocessParams
 from activelo_dist.data.kitti import check_sequence_id, check_within_root, read_scan
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import DataError, StorageError
@@ -53,37 +53,15 @@ logger = logging.getLogger(__name__)
 PREPROCESS_VERSION = 5
 
 
-@dataclass(frozen=True)
-class PreprocessParams:
-    min_range_m: float = 1.0
-    max_range_m: float = 60.0
-    remove_ground: bool = False
-    ground_height_m: float = -1.5
-    voxel_size_m: float = 0.3
-    normal_radius_m: float = 1.0
-    normal_max_nn: int = 30
-    n_points: int = 512
-    seed: int = 0
-    # Points of the dense target cloud kept per scan (0 = no dense target).
-    dense_max_points: int = 32768
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> PreprocessParams:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
-
-    def key(self) -> str:
-        """Stable short hash of the parameters (and the algorithm version)."""
-        blob = json.dumps({"v": PREPROCESS_VERSION, **self.to_dict()}, sort_keys=True)
-        return hashlib.sha1(blob.encode()).hexdigest()[:12]
+def params_key(params: PreprocessParams) -> str:
+    """Stable short hash of the parameters (and the algorithm version): the cache folder's name."""
+    blob = json.dumps({"v": PREPROCESS_VERSION, **params.model_dump()}, sort_keys=True)
+    return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
 def preprocess_params(pre_cfg: PreprocessingConfig) -> PreprocessParams:
-    """Factory: the ``preprocessing`` config section -> plain ``PreprocessParams``."""
-    return PreprocessParams.from_dict(pre_cfg.model_dump())
+    """Factory: the scan's settings (``PreprocessParams``) of the ``preprocessing`` config section."""
+    return PreprocessParams.of(pre_cfg)
 
 
 def frame_seed(seed: int, sequence_id: str, frame: int) -> int:
@@ -327,23 +305,24 @@ class ScanCache:
     """
 
     def __init__(self, cache_root: str | Path | None, params: PreprocessParams, point_columns: int = 4):
-        self.params = params
+        # the scan's settings only (a whole preprocessing section, ``cache`` included, is cut down to them)
+        self.params = params = params if type(params) is PreprocessParams else PreprocessParams.of(params)
         self.point_columns = int(point_columns)
-        self.dir = None if cache_root is None else Path(cache_root) / params.key()
+        self.dir = None if cache_root is None else Path(cache_root) / params_key(params)
         if self.dir is not None:
             try:
                 self.dir.mkdir(parents=True, exist_ok=True)
                 meta = self.dir / "params.json"
                 if not meta.exists():
-                    _atomic_write_bytes(meta, json.dumps(params.to_dict(), indent=1).encode())
+                    _atomic_write_bytes(meta, json.dumps(params.model_dump(), indent=1).encode())
             except OSError as exc:
                 raise StorageError(f"{self.dir}: cannot create the preprocessing cache ({exc})") from None
 
     def __repr__(self) -> str:
-        return f"ScanCache({str(self.dir)!r}, key={self.params.key()})"
+        return f"ScanCache({str(self.dir)!r}, key={params_key(self.params)})"
 
     def __reduce__(self):  # picklable into Ray tasks/actors
-        return (_rebuild_cache, (None if self.dir is None else str(self.dir.parent), self.params.to_dict(), self.point_columns))
+        return (_rebuild_cache, (None if self.dir is None else str(self.dir.parent), self.params.model_dump(), self.point_columns))
 
     def path(self, root: str | Path, sequence_id: str, frame: int, dense: bool = True) -> Path | None:
         """Where the scan's entry lies: ``<frame>.scan`` (full), ``<frame>.src.scan`` (``dense=False``: the
@@ -364,7 +343,7 @@ class ScanCache:
         src = scan_file(root, sequence_id, frame)
         check_within_root(src, Path(root))
         pts = read_scan(src, self.point_columns)
-        kw = {**self.params.to_dict(), "seed": frame_seed(self.params.seed, sequence_id, frame)}
+        kw = {**self.params.model_dump(), "seed": frame_seed(self.params.seed, sequence_id, frame)}
         if not dense:
             kw["dense_max_points"] = 0
         try:

@@ -17,16 +17,16 @@ collapse to zero to cheat it and need no regulariser.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from activelo_dist.config import LossParams
 from activelo_dist.model.solver import transform
 
-if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the config stays in the caller
+if TYPE_CHECKING:  # annotation only: the factory takes the section, the functions its LossParams
     from activelo_dist.config import TrainConfig
 
 # Reference clouds up to this size are searched by dense distances, larger ones by a k-d tree (CPU).
@@ -36,22 +36,9 @@ TREE_MIN_POINTS = 64
 _NN_BLOCK = 1 << 22
 
 
-@dataclass
-class LossParams:
-    huber_delta_m: float = 0.1
-    max_corr_dist_m: float = 2.0
-    level_decay: float = 0.5
-    supervised_weight: float = 0.0
-
-    @classmethod
-    def from_dict(cls, d: dict) -> LossParams:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
-
-
 def loss_params(train_cfg: TrainConfig) -> LossParams:
-    """Factory: TrainConfig section -> plain ``LossParams``."""
-    return LossParams.from_dict(train_cfg.model_dump())
+    """Factory: the loss's settings (``LossParams``) of the ``train`` config section."""
+    return LossParams.of(train_cfg)
 
 
 def build_trees(ref: torch.Tensor) -> list | None:

@@ -39,7 +39,6 @@ the target frame and integrates as ``T_world_j = T_world_i @ T``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -47,6 +46,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from activelo_dist.config import NetParams
 from activelo_dist.model.loss import build_trees, nearest_neighbours
 from activelo_dist.model.solver import identity, rotate, solve_point_to_plane, transform
 
@@ -54,49 +54,13 @@ if TYPE_CHECKING:  # annotation only: this layer takes plain parameters, the con
     from activelo_dist.config import ModelConfig
 
 
-@dataclass
-class NetParams:
-    """Plain arguments of ``OdometryNet`` (the ModelConfig fields; stored in checkpoints)."""
-
-    levels: int = 2
-    feature_dim: int = 16
-    knn: int = 8
-    corr_knn: int = 8
-    level_ratio: float = 0.5
-    min_level_points: int = 32
-    coarse_layers: int = 2
-    # Levels (from the coarsest) whose features use kNN edge layers; finer ones are point-wise.
-    edge_levels: int = 1
-    # Extra correspondence + solve passes at the finest / coarsest level (re-found neighbours, own weights).
-    refine_steps: int = 0
-    coarse_steps: int = 0
-    # Weight-shared re-association + weighted point-to-plane iterations against the dense target.
-    dense_iterations: int = 8
-    # Dense correspondences farther than this (m) get no weight (as ICP's max correspondence distance).
-    dense_max_corr_m: float = 1.0
-    # Inference stops the dense iterations once no pair's update exceeds these (training runs all).
-    dense_tol_m: float = 1e-4
-    dense_tol_rad: float = 1e-5
-    damping: float = 1e-6
-    solver_iterations: int = 1
-    normal_knn: int = 12
-    # Initial softness of the geometric correspondence term per level (m), coarse -> fine.
-    sigma_coarse_m: float = 2.0
-    sigma_fine_m: float = 0.5
-
-    @classmethod
-    def from_dict(cls, d: dict) -> NetParams:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
-
-
 def model_params(model_cfg: ModelConfig) -> NetParams:
-    """Factory: ModelConfig (pydantic section) -> plain ``NetParams``."""
-    return NetParams.from_dict(model_cfg.model_dump())
+    """Factory: the net's settings (``NetParams``) of the ``model`` config section."""
+    return NetParams.of(model_cfg)
 
 
 def build_model(model_cfg: ModelConfig) -> OdometryNet:
-    return OdometryNet(**asdict(model_params(model_cfg)))
+    return OdometryNet(**model_params(model_cfg).model_dump())
 
 
 # Query x reference sizes up to which a dense distance matrix is used on CPU.
@@ -469,7 +433,7 @@ class OdometryNet(nn.Module):
         self.dense = DenseWeight(p.feature_dim) if p.dense_iterations > 0 else None
 
     def config(self) -> dict:
-        return asdict(self.params)
+        return self.params.model_dump()
 
     def forward(
         self,

@@ -183,7 +183,7 @@ def checkpoint_predictor(cfg: Config, checkpoint: str | Path) -> CheckpointPredi
     return CheckpointPredictor(
         label=f"net:{path.name}" + (":local_map" if local_map else ""), point_columns=cfg.data.point_columns, checkpoint=str(path.resolve()),
         cache_root=str(cfg.root_path() / "cache") if cfg.preprocessing.cache else "",
-        preprocess=asdict(preprocess_params(cfg.preprocessing)), batch_size=cfg.evaluation.batch_size,
+        preprocess=preprocess_params(cfg.preprocessing).model_dump(), batch_size=cfg.evaluation.batch_size,
         init=cfg.model.init, inference=cfg.model.inference,
         local_map=cfg.model.local_map.model_dump() if local_map else {},
     )

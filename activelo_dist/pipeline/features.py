@@ -29,7 +29,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from activelo_dist.data.features_io import FeatureParams, sequence_features
+from activelo_dist.data.features_io import FeatureParams, feature_params, sequence_features
 from activelo_dist.data.kitti import sequence_fingerprint
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.errors import ActiveLOError, DataError
@@ -104,7 +104,7 @@ def _error_row(row_index: int, sequence_id: str, root: str, message: str, params
 
 def features_for_rows(batch: pa.Table, params: dict) -> pa.Table:
     """Ray Data UDF (also callable directly): catalog rows → feature rows (FEATURES_SCHEMA)."""
-    p = FeatureParams.from_any(params)
+    p = feature_params(params)
     rows = []
     d = batch.to_pydict()
     for i in range(batch.num_rows):
@@ -147,7 +147,7 @@ def compute_features(catalog: pa.Table, params: FeatureParams | dict | None = No
                      concurrency: int | None = None, ray_cfg: RayConfig | None = None, rows_per_block: int | None = None) -> pa.Table:
     """Features of every catalog row, in catalog order, as one table (``compute_features_to_file``
     streams them into a file instead). ``use_ray=False`` runs in this process."""
-    p = FeatureParams.from_any(params)
+    p = feature_params(params)
     n = catalog.num_rows
     if n == 0:
         raise DataError("features: the catalog selection is empty; nothing to compute")
@@ -184,7 +184,7 @@ def compute_features_to_file(catalog: pa.Table, params: FeatureParams | dict | N
     the driver's columns are ~0.1 KB. Written to a temporary name and renamed: a failed job leaves
     no partial file.
     """
-    p = FeatureParams.from_any(params)
+    p = feature_params(params)
     cols = list(columns or DRIVER_COLUMNS)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -45,7 +45,7 @@ def scorer_kwargs(cfg: Config, checkpoint: str, round_idx: int, seed: int) -> di
     return {
         "checkpoint": str(checkpoint),
         "cache_root": None if root is None else str(root),
-        "preprocess": preprocess_params(cfg.preprocessing).to_dict(),
+        "preprocess": preprocess_params(cfg.preprocessing).model_dump(),
         "params": {
             "aug_scale": cfg.ais.aug_scale,
             "n_augmentations": cfg.ais.n_augmentations,

@@ -34,10 +34,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pydantic import ConfigDict
 
-from activelo_dist.config import Config, TrainConfig
+from activelo_dist.config import Config, PreprocessParams, Section, TrainConfig
 from activelo_dist.data.outputs import temp_path
-from activelo_dist.data.preprocess import PreprocessParams, ScanCache, preprocess_params
+from activelo_dist.data.preprocess import ScanCache, preprocess_params
 from activelo_dist.errors import ConfigError, DataError, StorageError
 from activelo_dist.model.augment import augment_source, perturb
 from activelo_dist.model.infer import CHECKPOINT_FILE, plain_metadata, read_checkpoint
@@ -109,7 +110,7 @@ def save_checkpoint(directory: str | Path, model, optimizer, net_params: NetPara
     torch.save(
         {
             "model_state": module.state_dict(),
-            "model_config": asdict(net_params),
+            "model_config": net_params.model_dump(),
             "preprocess": pre,
             "optimizer_state": optimizer.state_dict(),
             "global_epoch": int(global_epoch),
@@ -165,11 +166,12 @@ def train_loop_per_worker(raw_config: dict) -> None:
     import ray.train.torch
     from ray.train import Checkpoint
 
-    config = WorkerConfig.from_dict(raw_config)
+    config = WorkerConfig.model_validate(raw_config)
+    tc = config.train
     ctx = ray.train.get_context()
     rank, world = ctx.get_world_rank(), ctx.get_world_size()
-    torch.set_num_threads(max(1, int(config.cpus_per_worker)))
-    torch.manual_seed(int(config.seed))
+    torch.set_num_threads(max(1, int(tc.cpus_per_worker)))
+    torch.manual_seed(int(tc.seed))
 
     # Resume (this run's latest checkpoint) > initial checkpoint (previous round) > fresh model.
     state = None
@@ -179,30 +181,31 @@ def train_loop_per_worker(raw_config: dict) -> None:
             state = read_checkpoint(d)
     elif config.init_checkpoint:
         state = read_checkpoint(config.init_checkpoint)
-    net_params = NetParams.from_dict(state["model_config"] if state else config.model)
-    model: torch.nn.Module = OdometryNet(**asdict(net_params))  # wrapped (DDP) by prepare_model below
+    net_params = NetParams.from_dict(state["model_config"]) if state else config.net
+    model: torch.nn.Module = OdometryNet(**net_params.model_dump())  # wrapped (DDP) by prepare_model below
     if state:
         model.load_state_dict(state["model_state"])
     global_epoch = int(state["global_epoch"]) if state else 0
     history = list(state.get("history", [])) if state else []
     model = ray.train.torch.prepare_model(model)
     device = ray.train.torch.get_device()
-    optimizer = make_optimizer(model, config.lr, config.betas)
+    optimizer = make_optimizer(model, tc.lr, list(tc.betas))
     if state and state.get("optimizer_state"):
         optimizer.load_state_dict(state["optimizer_state"])
     del state
 
-    lp = LossParams.from_dict(config.loss)
-    cache = ScanCache(config.cache_root, PreprocessParams.from_dict(config.preprocess), config.point_columns)
-    loader = PairLoader(cache, net_params, config.memory_cache_mb)
+    lp = loss_params(tc)
+    aug = augment_params(tc)
+    cache = ScanCache(config.cache_root, config.preprocess, config.point_columns)
+    loader = PairLoader(cache, net_params, tc.memory_cache_mb)
     shard = ray.train.get_dataset_shard("train")
-    bs = int(config.batch_size)
+    bs = int(tc.batch_size)
     target = int(config.target_epoch)
     mlf = _MlflowLogger(config.mlflow_uri, config.mlflow_run_id) if rank == 0 else None
 
     columns = None  # this worker's pair rows, read from its Ray Data shard once per run
     while global_epoch < target:
-        lr = lr_for_epoch(global_epoch, config.lr, config.lr_after, config.lr_drop_epoch)
+        lr = lr_for_epoch(global_epoch, tc.lr, tc.lr_after, tc.lr_drop_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
         model.train()
@@ -212,8 +215,8 @@ def train_loop_per_worker(raw_config: dict) -> None:
             columns = _read_shard(shard)
         n_rows = len(columns["root"])
         # Same seed on every rank and resume: the order depends on (seed, global epoch, rank) only.
-        order = np.random.default_rng([int(config.seed), global_epoch, rank]).permutation(n_rows)
-        aug_rng = np.random.default_rng([int(config.seed), global_epoch, rank, 1])  # augmentations, resumable
+        order = np.random.default_rng([int(tc.seed), global_epoch, rank]).permutation(n_rows)
+        aug_rng = np.random.default_rng([int(tc.seed), global_epoch, rank, 1])  # augmentations, resumable
         t_compute = 0.0
         stats, sizes = [], []
         diverged = False
@@ -225,7 +228,7 @@ def train_loop_per_worker(raw_config: dict) -> None:
             )
             tc = time.perf_counter()
             try:
-                stats.append(train_step(model, optimizer, batch, lp, config.augment, aug_rng))
+                stats.append(train_step(model, optimizer, batch, lp, aug, aug_rng))
             except Exception as exc:
                 if _weights_finite(model) and not _non_finite_error(exc):
                     raise
@@ -269,7 +272,7 @@ def train_loop_per_worker(raw_config: dict) -> None:
         history.append({k: v for k, v in metrics.items() if isinstance(v, (int, float))})
         if rank == 0:
             with tempfile.TemporaryDirectory() as tmp:
-                save_checkpoint(tmp, model, optimizer, net_params, config.preprocess, global_epoch, history)
+                save_checkpoint(tmp, model, optimizer, net_params, config.preprocess.model_dump(), global_epoch, history)
                 ray.train.report(metrics, checkpoint=Checkpoint.from_directory(tmp))
             assert mlf is not None  # built on rank 0
             mlf.log(metrics, global_epoch)
@@ -389,60 +392,37 @@ def augment_params(train_cfg: TrainConfig) -> dict:
     return {k: float(getattr(train_cfg, k)) for k in keys}
 
 
-@dataclass(frozen=True)
-class WorkerConfig:
-    """Everything a training worker builds from (plain values: it travels to Ray Train workers).
+class WorkerConfig(Section):
+    """Everything a training worker builds from: the config's sections it needs and this run's
+    values (plain values: it travels to Ray Train workers).
 
-    Ray Train hands the worker a dict; ``WorkerConfig.from_dict`` turns it back into this type at
-    the start of ``train_loop_per_worker``, so a missing or misspelled key fails there, at once.
-    """
+    Ray Train hands the worker a dict (``model_dump``); ``WorkerConfig.model_validate`` turns it back
+    into this type at the start of ``train_loop_per_worker``, so a missing or misspelled key fails
+    there, at once."""
 
-    model: dict
-    loss: dict
-    preprocess: dict
+    model_config = ConfigDict(frozen=True)
+
+    train: TrainConfig
+    net: NetParams
+    preprocess: PreprocessParams
     cache_root: str | None
     point_columns: int
-    cpus_per_worker: float
-    batch_size: int
-    lr: float
-    lr_after: float
-    lr_drop_epoch: int
-    betas: list[float]
-    seed: int
-    augment: dict
-    memory_cache_mb: int
     target_epoch: int
     init_checkpoint: str | None = None
     mlflow_uri: str | None = None
     mlflow_run_id: str | None = None
     diverged_file: str = ""  # where rank 0 writes what happened when the weights stop being finite
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> WorkerConfig:
-        return cls(**d)
-
 
 def loop_config(cfg: Config, target_epoch: int, init_checkpoint: str | None, mlflow_run_id: str | None) -> WorkerConfig:
     """The worker's configuration, from the config sections."""
     cr = cache_root(cfg)
     return WorkerConfig(
-        model=asdict(model_params(cfg.model)),
-        loss=asdict(loss_params(cfg.train)),
-        preprocess=preprocess_params(cfg.preprocessing).to_dict(),
+        train=cfg.train,
+        net=model_params(cfg.model),
+        preprocess=preprocess_params(cfg.preprocessing),
         cache_root=None if cr is None else str(cr),
         point_columns=cfg.data.point_columns,
-        cpus_per_worker=cfg.train.cpus_per_worker,
-        batch_size=cfg.train.batch_size,
-        lr=cfg.train.lr,
-        lr_after=cfg.train.lr_after,
-        lr_drop_epoch=cfg.train.lr_drop_epoch,
-        betas=list(cfg.train.betas),
-        seed=cfg.train.seed,
-        augment=augment_params(cfg.train),
-        memory_cache_mb=cfg.train.memory_cache_mb,
         target_epoch=int(target_epoch),
         init_checkpoint=init_checkpoint,
         mlflow_uri=cfg.mlflow_uri() if mlflow_run_id else None,
@@ -527,7 +507,7 @@ def train_model(
     trainer = TorchTrainer(
         train_loop_per_worker,
         train_loop_config={**loop_config(cfg, target, None if init_checkpoint is None else str(init_checkpoint),
-                                         run_id).to_dict(), "diverged_file": str(diverged_file)},
+                                         run_id).model_dump(), "diverged_file": str(diverged_file)},
         scaling_config=ScalingConfig(
             num_workers=cfg.train.num_workers,
             use_gpu=cfg.train.use_gpu,

@@ -79,7 +79,7 @@ def check_budget(cfg: Config, catalog_path: Path) -> None:
 
 
 def run_baselines(cfg: Config, catalog_path: Path, progress: ProgressWriter | None = None) -> list[dict]:
-    """The classical rows of Table I: every ``evaluation.baselines`` method on the test split, once.
+    """The classical rows of Table I: every ``baselines.methods`` method on the test split, once.
 
     Results are kept under ``<storage.root>/baselines/`` keyed by the catalog and the evaluation
     settings, so a resumed or repeated job reuses them; each is logged as one MLflow run."""
@@ -87,8 +87,9 @@ def run_baselines(cfg: Config, catalog_path: Path, progress: ProgressWriter | No
     from activelo_dist.pipeline.tracking import log_baseline
 
     out = []
-    key = evaluation_key(config_to_dict(cfg), catalog_path)
-    for method in cfg.evaluation.baselines:  # names checked by run_active_loop before any work
+    tree = config_to_dict(cfg)  # keyed by the evaluation and the baseline settings
+    key = evaluation_key({"evaluation": {**tree["evaluation"], "baselines": tree["baselines"]}}, catalog_path)
+    for method in cfg.baselines.methods:  # names checked by run_active_loop before any work
         path = cfg.root_path() / "baselines" / f"{method}-{key}.json"
         if path.is_file():
             res = json.loads(path.read_text())
@@ -160,7 +161,7 @@ def run_active_loop(cfg: Config, on_wait=None) -> dict:
 
     for name in cfg.strategy.names:
         get_strategy(name)  # unknown names fail before any work
-    for method in cfg.evaluation.baselines:
+    for method in cfg.baselines.methods:
         check_method(method)
     if "://" in cfg.storage.root:
         raise ConfigError(

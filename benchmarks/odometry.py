@@ -63,18 +63,24 @@ def main() -> None:
     from activelo_dist.data.baselines import BASELINES, baseline_params, get_baseline
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.data.kitti import KittiSequence
-    from activelo_dist.data.preprocess import ScanCache
+    from activelo_dist.data.preprocess import PreprocessParams, ScanCache
     from activelo_dist.model.infer import load_checkpoint, predict_scans
-    from activelo_dist.model.local_map import LocalMapParams, run_local_map, source_params
+    from activelo_dist.model.local_map import FIRST_VERSION, LocalMapParams, run_local_map, scan_source, source_params
     from activelo_dist.model.pairs import with_tree
     from activelo_dist.pipeline.evaluate import evaluate_poses
 
     torch.set_num_threads(1)
-    clock = time.perf_counter if args.clock == "wall" else time.process_time
+
+    def clock():  # both clocks at once: this process's CPU seconds and wall seconds
+        return np.array([time.process_time(), time.perf_counter()])
+
+    ci = 0 if args.clock == "cpu" else 1  # the clock of the per-sequence lines and frames/s
     cfg = load_config([], args.sets)
     lm = LocalMapParams.from_dict(cfg.model.local_map.model_dump())
+    lm_before = LocalMapParams.from_dict({**lm.__dict__, **FIRST_VERSION})
     model, meta = load_checkpoint(args.checkpoint)
     pp = source_params(meta, lm)
+    pp_f2f = PreprocessParams.from_dict(meta.get("preprocess", {}))
     rows = read_catalog(args.catalog).to_pylist()
     rows = [r for r in rows if (args.split in ("", "all") or r["split"] == args.split)]
     if args.sequences:
@@ -83,8 +89,8 @@ def main() -> None:
         sys.exit(f"{args.catalog}: no sequences in split {args.split!r} {args.sequences or ''}")
     errs: dict[str, dict[str, SequenceErrors]] = {m: {} for m in args.methods}
     secs: dict[str, dict[str, float]] = {m: {} for m in args.methods}
+    parts_tot: dict[str, dict[str, np.ndarray]] = {m: {} for m in args.methods}
     n_scans_total = 0
-    prep_total = 0.0
     group_of = {}
     for r in rows:
         sid, root = str(r["sequence_id"]), str(r["root"])
@@ -92,61 +98,76 @@ def main() -> None:
         seq = KittiSequence(root, sid)
         frames = [int(f) for f in seq.scan_frames][: args.max_scans or None]
         sub = _Subset(seq, frames)
-        cache = ScanCache(None, pp)
-        scans = None
-        prep_seq = 0.0
-        if any(m in ("icp-map", "net-f2f", "net-map") for m in args.methods):
-            t0 = clock()
-            scans = [cache.get(root, sid, f) for f in frames]
-            prep_seq = clock() - t0
-            prep_total += prep_seq
+        prepared: dict = {}  # per scan source: (scans, [cpu, wall] seconds of preprocessing)
+
+        def scans_of(kind):
+            if kind not in prepared:
+                src = {"f2f": lambda: ScanCache(None, pp_f2f), "before": lambda: scan_source(pp, lm_before),
+                       "map": lambda: scan_source(pp, lm)}[kind]()
+                t0 = clock()
+                scans = [src.get(root, sid, f) for f in frames]
+                prepared[kind] = (scans, clock() - t0)
+            return prepared[kind]
+
         n_scans_total += len(frames)
         for m in args.methods:
-            t0 = clock()
             parts: dict = {}
             if m in BASELINES:
+                t0 = clock()
                 odo = get_baseline(m, baseline_params(m, cfg.evaluation))
                 T = odo.run(seq.iter_scans(frames))
+                parts["all"] = clock() - t0
             elif m == "net-f2f":
-                assert scans is not None
+                scans, prep = scans_of("f2f")
                 T, parts = _frame_to_frame(model, scans, predict_scans, with_tree, clock)
-            elif m in ("net-map", "icp-map"):
-                assert scans is not None
-                T, odo = run_local_map(model if m == "net-map" else None, scans, lm, pp.max_range_m,
-                                       "net" if m == "net-map" else "icp", clock=clock)
-                parts = dict(odo.timings)
+                parts = {"preprocess": prep, **parts}
+            elif m in ("net-map", "icp-map", "net-map-before", "icp-map-before"):
+                before = m.endswith("-before")
+                scans, prep = scans_of("before" if before else "map")
+                T, odo = run_local_map(model if m.startswith("net") else None, scans, lm_before if before else lm,
+                                       pp.max_range_m, "net" if m.startswith("net") else "icp", clock=clock)
+                parts = {"preprocess": prep, **odo.timings}
             else:
                 sys.exit(f"unknown method {m!r}")
-            dt = clock() - t0
+            dt = sum(parts.values())  # [cpu, wall] all in
+            for k, v in parts.items():
+                parts_tot[m][k] = parts_tot[m].get(k, 0.0) + v
             e = evaluate_poses(sub, T, KITTI_LENGTHS_M, 10)
             errs[m][sid], secs[m][sid] = e, dt
             s = e.summary()
-            row = {"sequence_id": sid, "group": group_of[sid], "method": m, "n_scans": len(frames),
-                   "t_rel": s["t_rel"], "r_rel": s["r_rel"], "rpe_t": s["rpe_t"], "seconds": dt,
-                   "ms_per_scan": {k: 1000 * v / len(frames) for k, v in parts.items()},
-                   "preprocess_ms_per_scan": 1000 * prep_seq / len(frames) if prep_seq else None}
-            print(f"{sid:10s} {m:9s} t_rel {_f(s['t_rel'])} r_rel {_f(s['r_rel'])} rpe {_f(s['rpe_t'], 3)} m  "
-                  f"{len(frames) / dt:5.1f} frames/s (registration, {args.clock})", flush=True)
+            n = len(frames)
+            row = {"sequence_id": sid, "group": group_of[sid], "method": m, "n_scans": n,
+                   "t_rel": s["t_rel"], "r_rel": s["r_rel"], "rpe_t": s["rpe_t"], "seconds": float(dt[ci]),
+                   "cpu_s_per_frame": float(dt[0]) / n, "wall_s_per_frame": float(dt[1]) / n,
+                   "ms_per_scan": {k: 1000 * float(v[0]) / n for k, v in parts.items()},
+                   "wall_ms_per_scan": {k: 1000 * float(v[1]) / n for k, v in parts.items()}}
+            print(f"{sid:10s} {m:14s} t_rel {_f(s['t_rel'])} r_rel {_f(s['r_rel'])} rpe {_f(s['rpe_t'], 3)} m  "
+                  f"{1000 * dt[0] / n:6.1f} cpu-ms/frame {1000 * dt[1] / n:6.1f} wall-ms/frame (all in)  "
+                  + " ".join(f"{k} {1000 * v[0] / n:.1f}" for k, v in parts.items()), flush=True)
             if args.jsonl:
                 with open(args.jsonl, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
     groups = sorted(set(group_of.values()))
-    out: dict = {"clock": args.clock, "catalog": args.catalog, "split": args.split, "n_sequences": len(rows), "n_scans": n_scans_total,
-                 "checkpoint": args.checkpoint, "local_map": lm.__dict__, "source_points": pp.n_points,
-                 "preprocess_ms_per_scan": 1000 * prep_total / max(1, n_scans_total) if prep_total else None,
+    out: dict = {"clock": args.clock, "catalog": args.catalog, "split": args.split, "n_sequences": len(rows),
+                 "n_scans": n_scans_total, "checkpoint": args.checkpoint, "local_map": lm.__dict__,
+                 "source_points": pp.n_points, "load_average_1min": os.getloadavg()[0],
                  "methods": {}, "sequences_t_rel_pct": {}}
     for m in args.methods:
         grow = {g: summarize([errs[m][s] for s in errs[m] if group_of[s] == g]) for g in groups}
-        reg_s = sum(secs[m].values())
+        tot = sum(secs[m].values())
         out["methods"][m] = {
             "groups": {g: {"t_rel_pct": v["t_rel"], "r_rel_deg_per_100m": v["r_rel"], "rpe_t_m": v["rpe_t"]}
                        for g, v in grow.items()},
             "avg_t_rel_pct": average_rows(list(grow.values()))["t_rel"],
-            "registration_frames_per_s": n_scans_total / max(reg_s, 1e-9),
+            "cpu_s_per_frame": float(tot[0]) / max(1, n_scans_total),
+            "wall_s_per_frame": float(tot[1]) / max(1, n_scans_total),
+            "frames_per_s": n_scans_total / max(float(tot[ci]), 1e-9),
+            "cpu_ms_per_frame_parts": {k: 1000 * float(v[0]) / max(1, n_scans_total) for k, v in parts_tot[m].items()},
+            "wall_ms_per_frame_parts": {k: 1000 * float(v[1]) / max(1, n_scans_total) for k, v in parts_tot[m].items()},
         }
     for s in group_of:
         out["sequences_t_rel_pct"][s] = {m: errs[m][s].summary()["t_rel"] for m in args.methods}
-    classical = [m for m in args.methods if m in BASELINES or m == CLASSICAL_MAP]
+    classical = [m for m in args.methods if m in BASELINES or m.startswith(CLASSICAL_MAP)]
     if "net-map" in args.methods and "kiss-icp" in args.methods:
         st = out["sequences_t_rel_pct"]
         out["net_map_wins_vs_kiss"] = sorted(s for s in st if _lt(st[s]["net-map"], st[s]["kiss-icp"]))
@@ -196,13 +217,17 @@ def summarize_rows(paths: list[str], catalog: str) -> dict:
         vals = [v["t_rel_pct"] for v in groups.values() if v["t_rel_pct"] is not None]
         ms = [r for k, r in last.items() if k[1] == m]
         out["methods"][m] = {"groups": groups, "avg_t_rel_pct": float(np.mean(vals)) if vals else None,
-                             "registration_frames_per_s": sum(r["n_scans"] for r in ms) / max(1e-9, sum(r["seconds"] for r in ms))}
+                             "frames_per_s": sum(r["n_scans"] for r in ms) / max(1e-9, sum(r["seconds"] for r in ms))}
+        if all("cpu_s_per_frame" in r for r in ms):
+            n_all = sum(r["n_scans"] for r in ms)
+            for key in ("cpu_s_per_frame", "wall_s_per_frame"):
+                out["methods"][m][key] = sum(r[key] * r["n_scans"] for r in ms) / max(1, n_all)
     st = {s: {m: last[(s, m)]["t_rel"] for m in methods if (s, m) in last} for s in seqs}
     out["sequences_t_rel_pct"] = st
     if "net-map" in methods and "kiss-icp" in methods:
         out["net_map_wins_vs_kiss"] = sorted(s for s in st if _lt(st[s].get("net-map"), st[s].get("kiss-icp")))
         out["net_map_losses_vs_kiss"] = sorted(s for s in st if not _lt(st[s].get("net-map"), st[s].get("kiss-icp")))
-        classical = [m for m in methods if m not in ("net-map", "net-f2f")]
+        classical = [m for m in methods if not m.startswith("net-")]
         div = {}
         for s in st:
             best = min((st[s][c] for c in classical if st[s].get(c) is not None), default=None)
@@ -225,7 +250,7 @@ class _Subset:
 
 def _frame_to_frame(model, scans, predict_scans, with_tree, clock=time.perf_counter):
     """The net frame to frame from a constant-velocity start (``infer.predict_sequence``'s loop)."""
-    t_tree = t_reg = 0.0
+    t_tree = t_reg = 0.0 * clock()
     poses = [np.eye(4)]
     prev = None
     T_last = None

@@ -75,6 +75,82 @@ def test_range_pruning_and_add_range_limit():
     assert (np.linalg.norm(m.xyz - far.astype(np.float32), axis=1) < 1e-5).sum() == 20
 
 
+def _brute_nearest(m, q, bound):
+    d = np.linalg.norm(q[:, None].astype(np.float64) - m.xyz[None].astype(np.float64), axis=2)
+    j = d.argmin(1)
+    return np.where(d[np.arange(len(q)), j] <= bound, d[np.arange(len(q)), j], np.inf), j
+
+
+@pytest.mark.parametrize("search", ["incremental", "rebuild"])
+def test_nearest_matches_brute_force_as_the_map_grows(search):
+    """The incremental search (a tree of the map at its last rebuild + one of the points added since)
+    finds the same nearest point as a brute-force search of the whole map, before any pruning."""
+    m = VoxelMap(voxel_size_m=1.0, max_points_per_voxel=4, max_distance_m=1000.0, search=search, rebuild_fraction=0.5)
+    rng = np.random.default_rng(3)
+    for k in range(8):
+        pts = rng.uniform(-10, 10, (400, 3))
+        nrm = rng.normal(size=(400, 3))
+        m.add(_pose(3.0 * k, 0.0, 0.1 * k), pts, nrm, rng.uniform(0, 1, 400))
+        q = rng.uniform(-12, 32, (300, 3))
+        dist, xyz, n, pl = m.nearest(q, 1.5)
+        d_ref, j = _brute_nearest(m, q, 1.5)
+        np.testing.assert_array_equal(np.isfinite(dist), np.isfinite(d_ref))
+        ok = np.isfinite(dist)
+        np.testing.assert_allclose(dist[ok], d_ref[ok], atol=1e-5)
+        np.testing.assert_allclose(xyz[ok], m.xyz[j[ok]], atol=1e-6)
+        np.testing.assert_allclose(n[ok], m.normals[j[ok]], atol=1e-6)
+        np.testing.assert_allclose(pl[ok], m.planarity[j[ok]])
+        assert (pl[~ok] == 0).all() and (n[~ok] == 0).all()
+    assert 1 < m.rebuilds < 8 if search == "incremental" else m.rebuilds == 8
+    # pruned points leave the search at the next rebuild
+    m.remove_far(np.array([0.0, 0.0, 0.0]))
+    m.max_distance_m = 5.0
+    m.remove_far(np.array([0.0, 0.0, 0.0]))
+    m._rebuild()
+    dist, *_ = m.nearest(np.array([[20.0, 0.0, 0.0]]), 3.0)
+    assert not np.isfinite(dist).any()
+
+
+def test_describe_is_asked_for_the_kept_points_only():
+    m = VoxelMap(voxel_size_m=1.0, max_points_per_voxel=2, max_distance_m=100.0, max_range_m=8.0)
+    rng = np.random.default_rng(4)
+    pts = np.concatenate([rng.uniform(-3, 3, (400, 3)), rng.uniform(-10, 10, (100, 3))])  # dense voxels and far points
+    asked = []
+
+    def describe(idx):
+        asked.append(idx)
+        return np.tile([0.0, 0.0, 1.0], (len(idx), 1)), np.full(len(idx), 0.5)
+
+    kept = m.add(_pose(1.0, 2.0, 0.5), pts, describe=describe)
+    assert len(asked) == 1 and len(asked[0]) == kept == len(m)
+    assert (np.linalg.norm(pts[asked[0]], axis=1) <= 8.0).all()  # within the range limit
+    T = _pose(1.0, 2.0, 0.5)
+    np.testing.assert_allclose(m.xyz, (pts[asked[0]] @ T[:3, :3].T + T[:3, 3]).astype(np.float32), atol=1e-5)
+    np.testing.assert_allclose(m.normals, np.tile([0.0, 0.0, 1.0], (kept, 1)), atol=1e-6)  # rotated about z
+    kept2 = m.add(_pose(1.0, 2.0, 0.5), pts + 0.01, describe=describe)  # again: only voxels not yet full take any
+    assert 0 < kept2 < kept and len(asked) == 2 and len(asked[1]) == kept2 and len(m) == kept + kept2
+    assert (m.points_per_voxel() <= 2).all()
+
+
+def test_prepare_scan_has_the_preprocessing_sample_and_lazy_normals(kitti_root):
+    """``prepare_scan`` (local map) gives the very sample of ``preprocess_scan`` and, on demand, the dense
+    normals of the points asked for (as the full preprocessing computes them for every point)."""
+    from activelo_dist.data.kitti import read_scan
+    from activelo_dist.data.local_map import prepare_scan
+    from activelo_dist.data.preprocess import PreprocessParams, preprocess_scan, scan_file
+
+    pts = read_scan(scan_file(kitti_root, "03", 0), 4)
+    pp = PreprocessParams()
+    full = preprocess_scan(pts, **{**pp.to_dict(), "seed": 11})
+    lazy = prepare_scan(pts, pp, 11)
+    for k in ("xyz", "normals", "planarity", "dense_xyz"):
+        np.testing.assert_array_equal(lazy[k], full[k])
+    idx = np.arange(0, len(full["dense_xyz"]), 7)
+    n, pl = lazy["describe"](idx)
+    np.testing.assert_allclose(np.abs((n * full["dense_normals"][idx]).sum(1)), 1.0, atol=1e-4)
+    np.testing.assert_allclose(pl, full["dense_planarity"][idx], atol=1e-4)
+
+
 # ---------------------------------------------------------------------------------------------
 # drift on a synthetic drive
 # ---------------------------------------------------------------------------------------------

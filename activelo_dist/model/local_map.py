@@ -31,15 +31,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from activelo_dist.core.se3 import rotation_angle, se3_inverse
 from activelo_dist.data.kitti import KittiSequence
-from activelo_dist.data.local_map import VoxelMap
+from activelo_dist.data.local_map import MapScans, VoxelMap
 from activelo_dist.data.preprocess import PreprocessParams, ScanCache
 from activelo_dist.errors import ConfigError, DataError
-from activelo_dist.model.net import OdometryNet
-from activelo_dist.model.solver import point_to_plane_step, transform
+from activelo_dist.model.net import OdometryNet, _small, level_sizes, scan_graphs, stride_index_np
+from activelo_dist.model.solver import point_to_plane_step, rotate, solve_point_to_plane, transform
 
 INFERENCE_MODES = ("frame_to_frame", "local_map")
 MAP_METHODS = ("net", "icp")
@@ -61,11 +60,32 @@ class LocalMapParams:
     icp_iterations: int = 50
     icp_tol_m: float = 1e-4
     icp_tol_rad: float = 1e-5
+    # the net's pyramid levels before the dense refinement: "scan" (the sample against the previous
+    # scan's sample, as frame to frame) or "none" (the dense refinement against the map starts from
+    # the constant-velocity prediction)
+    coarse: str = "scan"
+    dense_iterations: int = 0  # dense refinement iterations against the map (0 = the checkpoint's)
+    # Geman-McClure weight on each dense point-to-plane residual r: (c^2 / (c^2 + r^2))^2 with
+    # c = robust_kernel x sigma (the adaptive threshold's); 0 = off
+    robust_kernel: float = 0.0
+    search: str = "incremental"  # the map's nearest-neighbour structure (data/local_map.py)
+    rebuild_fraction: float = 0.25
+    normals: str = "kept"  # of the map: "kept" (only for the points the map keeps) or "all" (preprocessing)
 
     @classmethod
     def from_dict(cls, d: dict | None) -> LocalMapParams:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in (d or {}).items() if k in names})
+
+    def __post_init__(self):
+        if self.coarse not in COARSE_MODES or self.normals not in ("kept", "all"):
+            raise ConfigError(f"local map: coarse must be one of {COARSE_MODES} (got {self.coarse!r}), normals 'kept' "
+                              f"or 'all' (got {self.normals!r})")
+
+
+COARSE_MODES = ("scan", "none")
+# the first version's choices (docs/model.md: the speed table's "before" column)
+FIRST_VERSION = {"search": "rebuild", "normals": "all", "coarse": "scan", "robust_kernel": 0.0, "dense_iterations": 0}
 
 
 def source_params(meta: dict, params: LocalMapParams, base: dict | None = None) -> PreprocessParams:
@@ -78,6 +98,14 @@ def source_params(meta: dict, params: LocalMapParams, base: dict | None = None) 
         raise ConfigError("local_map inference needs a dense target (preprocessing.dense_max_points > 0): the map is "
                           "built from each scan's dense cloud")
     return pp
+
+
+def scan_source(pp: PreprocessParams, params: LocalMapParams, cache_root=None, point_columns: int = 4):
+    """Where the scans come from: ``MapScans`` (no normals of the cloud beyond what the map keeps) or, with
+    ``normals="all"``, the preprocessing cache (every cloud point's normals, as training has them)."""
+    if params.normals == "kept":
+        return MapScans(pp, point_columns)
+    return ScanCache(cache_root, pp, point_columns)
 
 
 class AdaptiveThreshold:
@@ -104,7 +132,8 @@ class AdaptiveThreshold:
 
 @dataclass
 class LocalMapOdometry:
-    """Feed prepared scans (``ScanCache`` dicts with a dense target) in order; ``register`` returns each pose."""
+    """Feed prepared scans (``ScanCache`` or ``MapScans`` dicts with a dense cloud) in order; ``register``
+    returns each pose."""
 
     model: OdometryNet | None
     params: LocalMapParams
@@ -119,12 +148,14 @@ class LocalMapOdometry:
         if self.method == "net" and self.model is None:
             raise ConfigError("local map: method 'net' needs a model")
         p = self.params
-        self.map = VoxelMap(p.voxel_size_m, p.max_points_per_voxel, p.max_distance_m, p.max_range_m)
+        self.map = VoxelMap(p.voxel_size_m, p.max_points_per_voxel, p.max_distance_m, p.max_range_m, p.search,
+                            p.rebuild_fraction)
         self.threshold = AdaptiveThreshold(p.initial_threshold_m, p.min_motion_m, self.max_range_m)
         trained_gate = self.model.params.dense_max_corr_m if self.model is not None else 1.0
         self.gate_max = p.gate_max_m if p.gate_max_m > 0 else trained_gate
         self.poses: list[np.ndarray] = []
         self.prev: dict | None = None
+        self.prev_enc: tuple | None = None  # the previous scan's pyramid (points, normals, features)
         self.T_last = np.eye(4)
         self.gates: list[float] = []
         for k in ("map", "register", "update"):
@@ -139,19 +170,16 @@ class LocalMapOdometry:
             raise DataError("local map: a scan without its dense cloud (preprocessing.dense_max_points is 0)")
         if self.prev is None:
             T = np.eye(4)
+            if self.method == "net":
+                self.prev_enc = self._encode(scan)
         else:
             t0 = self.clock()
             T_world_prev = self.poses[-1]
-            map_xyz, map_n = self.map.in_frame(T_world_prev)
-            tree = cKDTree(map_xyz, balanced_tree=False)
+            self.map.prepare_search()
             t1 = self.clock()
             gate = self.gate()
             self.gates.append(gate)
-            tgt = {"dense_xyz": map_xyz, "dense_normals": map_n, "dense_planarity": self.map.planarity, "tree": tree}
-            if self.method == "net":
-                T_rel = self._net(scan, tgt, gate)
-            else:
-                T_rel = self._icp(scan, tgt, gate)
+            T_rel = self._net(scan, T_world_prev, gate) if self.method == "net" else self._icp(scan, T_world_prev, gate)
             t2 = self.clock()
             if not np.all(np.isfinite(T_rel)):
                 raise DataError(f"local map: scan {len(self.poses)}: registration returned a non-finite transform")
@@ -161,45 +189,93 @@ class LocalMapOdometry:
             self.timings["map"] += t1 - t0
             self.timings["register"] += t2 - t1
         t3 = self.clock()
-        self.map.add(T, scan["dense_xyz"], scan.get("dense_normals"), scan.get("dense_planarity"))
+        self.map.add(T, scan["dense_xyz"], scan.get("dense_normals"), scan.get("dense_planarity"), scan.get("describe"))
         self.map.remove_far(T[:3, 3])
         self.timings["update"] += self.clock() - t3
         self.poses.append(T)
         self.prev = scan
         return T.copy()
 
-    def _net(self, scan: dict, tgt: dict, gate: float) -> np.ndarray:
-        from activelo_dist.model.infer import predict_pairs
+    @torch.no_grad()
+    def _encode(self, scan: dict) -> tuple:
+        """The scan's pyramid: points, normals and features per level (the net's encoder on one cloud: the
+        same values as inside a batch, so a scan's features serve again as the next scan's target)."""
+        assert self.model is not None
+        p = self.model.params
+        xyz = np.asarray(scan["xyz"], np.float32)
+        N = len(xyz)
+        idx = [stride_index_np(N, n) for n in level_sizes(N, p.levels, p.level_ratio, p.min_level_points)]
+        x = torch.from_numpy(xyz)[None]
+        nr = torch.from_numpy(np.asarray(scan["normals"], np.float32))[None]
+        ps, ns = [x[:, i] for i in idx], [nr[:, i] for i in idx]
+        fs = self.model.encoder(ps, ns, scan_graphs(xyz, p))
+        return ps, ns, fs, idx[-1]
 
-        assert self.model is not None and self.prev is not None
-        keep = self.model.params.dense_max_corr_m
-        self.model.params.dense_max_corr_m = gate
-        try:
-            return predict_pairs(self.model, scan["xyz"][None], self.prev["xyz"][None], scan["normals"][None],
-                                 self.prev["normals"][None], [tgt], self.T_last[None],
-                                 scan["planarity"][None] if "planarity" in scan else None)[0]
-        finally:
-            self.model.params.dense_max_corr_m = keep
+    def _map_matches(self, ps_w: torch.Tensor, T_world_prev: np.ndarray, bound: float):
+        """Nearest map points of the warped source ``ps_w [1, n, 3]`` (previous scan's frame), in that frame:
+        ``(dist [1, n], q [1, n, 3], n_q [1, n, 3], planarity [1, n])`` (float32)."""
+        R, t = T_world_prev[:3, :3], T_world_prev[:3, 3]
+        pw = ps_w[0].double().numpy() @ R.T + t
+        dist, q, nq, pl = self.map.nearest(pw, bound)
+        q = (q.astype(np.float64) - t) @ R
+        nq = nq.astype(np.float64) @ R
+        f = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[None]  # noqa: E731
+        return f(dist), f(q), f(nq), f(pl)
 
     @torch.no_grad()
-    def _icp(self, scan: dict, tgt: dict, gate: float) -> np.ndarray:
+    def _net(self, scan: dict, T_world_prev: np.ndarray, gate: float) -> np.ndarray:
+        """The net's pose of the scan in the previous scan's frame: its pyramid levels (``coarse="scan"``:
+        the sample against the previous sample, as ``OdometryNet.forward``), then the dense refinement
+        with hard nearest neighbours in the map, the learned ``DenseWeight`` times the map point's
+        planarity times the gate (times the robust kernel, when on), stopping at the net's tolerance."""
+        assert self.model is not None and self.prev_enc is not None
+        net, p, lp = self.model, self.model.params, self.params
+        ps, ns, fs, i_fine = enc = self._encode(scan)
+        T = torch.from_numpy(self.T_last.copy())[None]
+        if lp.coarse == "scan":
+            pt, nt, ft, _ = self.prev_enc
+            for step, lv in enumerate(net.step_levels):
+                ps_w, ns_w = transform(T, ps[lv]), rotate(T, ns[lv])
+                q_hat, n_hat, w = net.corr[step](ps_w, ns_w, fs[lv], pt[lv], nt[lv], ft[lv], p.corr_knn)
+                T = solve_point_to_plane(ps_w, q_hat, n_hat, w, p.damping, p.solver_iterations) @ T
+        self.prev_enc = enc
+        Kt = p.dense_iterations if net.dense is not None else 0
+        K = lp.dense_iterations if lp.dense_iterations > 0 else Kt
+        if net.dense is None:
+            return T[0].numpy()
+        p_fine, n_fine, f_fine = ps[-1], ns[-1], fs[-1]
+        plan_src = (torch.from_numpy(np.asarray(scan["planarity"], np.float32))[None][:, i_fine] if "planarity" in scan
+                    else torch.ones(1, p_fine.shape[1]))
+        c2 = (lp.robust_kernel * self.threshold.sigma) ** 2
+        bound = gate * (1.0 + 1e-6)
+        for it in range(K):
+            ps_w, ns_w = transform(T, p_fine), rotate(T, n_fine)
+            dist, q, n_q, plan_q = self._map_matches(ps_w, T_world_prev, bound)
+            w = net.dense(f_fine, ps_w, ns_w, q, n_q, plan_src, plan_q, min(it, Kt - 1) / max(1, Kt))
+            w_solve = w * plan_q * (dist <= gate).to(w.dtype)
+            if c2 > 0:
+                r2 = ((q - ps_w) * n_q).sum(-1) ** 2
+                w_solve = w_solve * (c2 / (c2 + r2)) ** 2
+            dT = solve_point_to_plane(ps_w, q, n_q, w_solve, p.damping, 1)
+            T = dT @ T
+            if bool(_small(dT, p.dense_tol_m, p.dense_tol_rad).all()):
+                break
+        return T[0].numpy()
+
+    @torch.no_grad()
+    def _icp(self, scan: dict, T_world_prev: np.ndarray, gate: float) -> np.ndarray:
         """Point-to-plane ICP of the scan's sample against the map: the project's solver, unit weights
         times the target's planarity and the gate (no learned weight)."""
         p = self.params
         src = torch.from_numpy(np.asarray(scan["xyz"], np.float32))[None]
-        q_all = np.asarray(tgt["dense_xyz"], np.float32)
-        n_all = np.asarray(tgt["dense_normals"], np.float32)
-        pl_all = np.asarray(tgt["dense_planarity"], np.float32)
         T = torch.from_numpy(self.T_last.copy())[None]
         for _ in range(max(1, p.icp_iterations)):
             pw = transform(T, src)
-            dist, idx = tgt["tree"].query(pw[0].numpy(), 1, distance_upper_bound=gate)
-            ok = np.isfinite(dist)
-            if ok.sum() < 6:
+            dist, q, n_q, plan_q = self._map_matches(pw, T_world_prev, gate)
+            ok = torch.isfinite(dist)
+            if int(ok.sum()) < 6:
                 break
-            idx = np.where(ok, idx, 0)
-            w = torch.from_numpy((pl_all[idx] * ok).astype(np.float64))[None]
-            dT = point_to_plane_step(pw, torch.from_numpy(q_all[idx])[None], torch.from_numpy(n_all[idx])[None], w)
+            dT = point_to_plane_step(pw, q, n_q, (plan_q * ok).double())
             T = dT @ T
             c = float(np.clip((np.trace(dT[0, :3, :3].numpy()) - 1.0) / 2.0, -1.0, 1.0))
             if float(dT[0, :3, 3].norm()) < p.icp_tol_m and np.arccos(c) < p.icp_tol_rad:
@@ -239,7 +315,7 @@ def predict_sequence_local_map(
     if not frames:
         raise DataError(f"{seq.velodyne_dir}: no scans for sequence {sequence_id}")
     pp = source_params(meta, params, base_preprocess)
-    cache = ScanCache(cache_root, pp, point_columns)
+    cache = scan_source(pp, params, cache_root, point_columns)
     T, _ = run_local_map(model, (cache.get(root, sequence_id, f) for f in frames), params, pp.max_range_m, method)
     return T
 

@@ -137,7 +137,7 @@ def run_odometry(
 
     from activelo_dist.data.preprocess import PreprocessParams, ScanCache
     from activelo_dist.model.infer import load_checkpoint, predict_scans
-    from activelo_dist.model.local_map import LocalMapOdometry, LocalMapParams, source_params
+    from activelo_dist.model.local_map import LocalMapOdometry, LocalMapParams, scan_source, source_params
     from activelo_dist.model.pairs import with_tree
 
     model, meta = load_checkpoint(checkpoint)
@@ -146,7 +146,8 @@ def run_odometry(
     torch.set_num_threads(1)
     lm = LocalMapParams.from_dict(local_map)
     pp = source_params(meta, lm) if mode == "local_map" else PreprocessParams.from_dict(meta.get("preprocess", {}))
-    cache = ScanCache(None, pp, point_columns)  # one pass: every scan preprocessed once, in memory
+    # one pass: every scan preprocessed once, in memory (local_map: normals only where the map keeps points)
+    cache = scan_source(pp, lm, None, point_columns) if mode == "local_map" else ScanCache(None, pp, point_columns)
     timings = {"preprocess": 0.0}
     odo = None
     poses: list[np.ndarray] = []

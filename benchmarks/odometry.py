@@ -65,7 +65,13 @@ def main() -> None:
     from activelo_dist.data.kitti import KittiSequence
     from activelo_dist.data.preprocess import PreprocessParams, ScanCache
     from activelo_dist.model.infer import load_checkpoint, predict_scans
-    from activelo_dist.model.local_map import FIRST_VERSION, LocalMapParams, run_local_map, scan_source, source_params
+    from activelo_dist.model.local_map import (
+        FIRST_VERSION,
+        LocalMapParams,
+        run_local_map,
+        scan_source,
+        source_params,
+    )
     from activelo_dist.model.pairs import with_tree
     from activelo_dist.pipeline.evaluate import evaluate_poses
 
@@ -99,11 +105,12 @@ def main() -> None:
         frames = [int(f) for f in seq.scan_frames][: args.max_scans or None]
         sub = _Subset(seq, frames)
         prepared: dict = {}  # per scan source: (scans, [cpu, wall] seconds of preprocessing)
+        sources = {"f2f": lambda: ScanCache(None, pp_f2f), "before": lambda: scan_source(pp, lm_before),
+                   "map": lambda: scan_source(pp, lm)}
 
-        def scans_of(kind):
+        def scans_of(kind, prepared=prepared, sources=sources, root=root, sid=sid, frames=frames):
             if kind not in prepared:
-                src = {"f2f": lambda: ScanCache(None, pp_f2f), "before": lambda: scan_source(pp, lm_before),
-                       "map": lambda: scan_source(pp, lm)}[kind]()
+                src = sources[kind]()
                 t0 = clock()
                 scans = [src.get(root, sid, f) for f in frames]
                 prepared[kind] = (scans, clock() - t0)

@@ -243,7 +243,13 @@ def prepare_scan(points: np.ndarray, params, seed: int) -> dict:
     ``PreprocessParams``."""
     from scipy.spatial import cKDTree
 
-    from activelo_dist.data.preprocess import crop_range, drop_ground, estimate_normals, sample_fixed, voxel_downsample
+    from activelo_dist.data.preprocess import (
+        crop_range,
+        drop_ground,
+        estimate_normals,
+        sample_fixed,
+        voxel_downsample,
+    )
 
     pp = params
     pts = np.asarray(points)

@@ -12,13 +12,20 @@ each scan against the previous one, constant-velocity start: ``activelo evaluate
 (the net against the local map: ``model.inference=local_map``), and any other classical baseline name
 (``icp-po2pl``, ``vgicp``, ``icp-po2po``) for the "best classical method" of each sequence.
 
-Each sequence's scans are preprocessed once (in memory, timed: ``preprocess`` ms/scan) and fed to the
-three net/ICP methods; KISS-ICP and the other baselines read the raw scans (their own preprocessing is
-inside their time). Drift as ``activelo evaluate`` computes it (camera-0 frame, KITTI segments); group
-rows pool the segments of their sequences. Prints one line per sequence and method, then a JSON
-object on the last line: per method the group t_rel (%) / r_rel (deg/100m), frames/s and ms per part;
-per sequence the t_rel of each method; wins of net-map against KISS-ICP; divergences (a sequence
-over 2x its best classical method).
+``net-map-before`` / ``icp-map-before``: the same with the first version's map path (``search: rebuild``,
+``normals: all``; model/local_map.py ``FIRST_VERSION``), for a before/after speed comparison in one run.
+
+Each sequence's scans are preprocessed once per scan source (in memory, timed): the net frame to frame
+from the preprocessing (``ScanCache``), the map methods from ``MapScans`` (normals only for the points the
+map keeps; ``*-before``: ``ScanCache``); KISS-ICP and the other baselines read the raw scans (their own
+preprocessing is inside their time). Every time is taken on two clocks at once, this process's CPU time
+and wall; ``--clock`` picks the one of the frames/s figure. Drift as ``activelo evaluate`` computes it
+(camera-0 frame, KITTI segments); group rows pool the segments of their sequences. Prints one line per
+sequence and method, then a JSON object on the last line: per method the group t_rel (%) / r_rel
+(deg/100m), ``cpu_s_per_frame`` and ``wall_s_per_frame`` all in (preprocessing included), the parts in
+ms per frame on both clocks (``preprocess``, ``map``, ``register``, ``update``; ``tree`` for net-f2f,
+``all`` for a baseline), the 1-minute load average at the end; per sequence the t_rel of each method;
+wins of net-map against KISS-ICP; divergences (a sequence over 2x its best classical method).
 """
 
 from __future__ import annotations

@@ -4,20 +4,23 @@ voxel map of the past registered scans (``data.local_map.VoxelMap``), as KISS-IC
 Per scan ``j`` (after the first, which founds the map and the world frame):
 
 1. **Prediction**: constant velocity, ``T_init = T_{j-2, j-1}`` (the last estimated motion).
-2. **Target**: the map expressed in the previous scan's frame ``j-1``; the net's pyramid levels
-   match the scan's sample against the previous scan's sample (as frame to frame), its dense
-   refinement matches against the map instead of the previous scan alone (``net.forward``'s
-   ``tgt_dense_*``). ``method="icp"`` skips the net: the project's point-to-plane solver
-   (``model.solver``) iterates hard nearest neighbours in the map with the target's planarity
-   and the gate as the only weights (no learned weight), from the same prediction.
+2. **Target**: the map. The net's pyramid levels match the scan's sample against the previous
+   scan's sample (``coarse="scan"``, as frame to frame; the previous scan's pyramid is kept from
+   its own turn), or are skipped (``coarse="none"``); its dense refinement then matches the sample
+   against the map: nearest map points (``VoxelMap.nearest``, world frame) moved into the previous
+   scan's frame, the learned ``DenseWeight`` times their planarity times the gate (times a
+   Geman-McClure kernel with ``robust_kernel`` > 0). ``method="icp"`` skips the net: the project's
+   point-to-plane solver (``model.solver``) iterates hard nearest neighbours in the map with the
+   target's planarity and the gate as the only weights (no learned weight), from the same prediction.
 3. **Adaptive gate** (KISS-ICP's ``AdaptiveThreshold``): the deviation of each estimate from its
    prediction, ``e = |t| + 2 r_max sin(theta / 2)`` (``r_max`` the preprocessing range), is kept
    when the motion exceeds ``min_motion_m``; ``sigma = sqrt(mean e^2)`` (``initial_threshold_m``
    before any sample) and the dense correspondence gate is ``3 sigma`` clipped to
    ``[gate_min_m, gate_max_m]`` (``gate_max_m`` 0: the checkpoint's ``dense_max_corr_m``, the gate
    the net was trained with).
-4. **Map update**: the scan's dense cloud (points, normals, planarity from preprocessing) is
-   added at its estimated pose; points farther than ``max_distance_m`` from it are dropped.
+4. **Map update**: the scan's dense cloud is added at its estimated pose, with normals and planarity
+   from preprocessing (``normals="all"``) or computed for the kept points only (``"kept"``,
+   ``data.local_map.prepare_scan``); points farther than ``max_distance_m`` from it are dropped.
 
 ``T_world_lidar`` of every scan is returned; ``timings`` holds the seconds spent in each part.
 """

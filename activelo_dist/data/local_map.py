@@ -271,7 +271,8 @@ def prepare_scan(points: np.ndarray, params, seed: int) -> dict:
     dense = cloud if len(cloud) <= cap else cloud[np.sort(rng.choice(len(cloud), int(cap), replace=False))]
 
     def describe(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return estimate_normals(cloud, dense[idx], pp.normal_radius_m, pp.normal_max_nn, return_planarity=True, tree=tree)
+        n, pl = estimate_normals(cloud, dense[idx], pp.normal_radius_m, pp.normal_max_nn, return_planarity=True, tree=tree)
+        return n, pl
 
     return {"xyz": sel.astype(np.float32), "normals": normals.astype(np.float32), "planarity": planarity.astype(np.float32),
             "dense_xyz": dense.astype(np.float32), "describe": describe}

@@ -9,7 +9,7 @@ import torch
 
 from activelo_dist.config import load_config
 from activelo_dist.core.se3 import se3_inverse
-from activelo_dist.model.scoring import ScoreParams, score_pair
+from activelo_dist.model.scoring import ScoreParams, score_pairs
 from tests.helpers import box_scene_points, small_pose
 
 
@@ -22,6 +22,11 @@ def kabsch(src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, ct - R @ cs
     return T
+
+
+def score_pair(predictor, src: dict, tgt: dict, sequence_id: str, pair_index: int, params: ScoreParams) -> dict:
+    """One pair through the scorer's real path (``score_pairs``, the wrapper around ``ais.score_pairs``)."""
+    return score_pairs(predictor, [(src, tgt, sequence_id, pair_index)], params)[0]
 
 
 def kabsch_predictor(src, tgt, src_n, tgt_n):

@@ -1,8 +1,11 @@
-"""AIS scoring of frame pairs with a trained model (the torch side of Eq. 11-16).
+"""AIS scoring of frame pairs with a trained model: the net around ``core/ais.score_pairs`` (Eq. 11-16).
 
-``PairScorer`` holds the model once and scores rows of frame pairs, ``pairs_per_forward`` pairs
-at a time: one forward batch of the original pairs, one of their c augmentations each. The
-net's work is per pair (its own k-d tree, solves and stopping), and augmentations are seeded by
+Eq. 11-16 themselves are ``ais.score_pairs``; this module is the wrapper around the net: batching
+(``NetPredict`` stacks a batch of scan dicts into one forward pass), moving a scan
+(``move_scan``), Eq. 11's residuals on the dense target (``target_residuals``), and caching
+(``PairScorer``: the model once, each scan preprocessed once, its graphs and k-d tree once).
+``PairScorer`` scores rows of frame pairs, ``pairs_per_forward`` pairs at a time: one forward batch
+of the original pairs, one of their c augmentations each. The net's work is per pair (its own k-d tree, solves and stopping), and augmentations are seeded by
 (seed, round, sequence, pair), so a pair's score does not depend on the batch it arrived in, on
 the number of workers or on the order of batches (tested bit for bit).
 """
@@ -16,15 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from activelo_dist.core.ais import (
-    augmentation_std,
-    normalised_inconsistency,
-    pair_seed,
-    prediction_inconsistency,
-    sample_augmentations,
-    scene_reconstruction,
-    unaugment,
-)
+from activelo_dist.core import ais
+from activelo_dist.core.ais import augment_points, pair_seed, rotate_vectors
 
 logger = logging.getLogger(__name__)
 
@@ -65,18 +61,6 @@ def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np
     return np.abs(r.detach().cpu().numpy()[0].astype(np.float64))
 
 
-def score_pair(
-    predictor: Predictor,
-    src: dict,
-    tgt: dict,
-    sequence_id: str,
-    pair_index: int,
-    params: ScoreParams,
-) -> dict:
-    """SRL and PIL of one pair. ``src`` is frame j = i+1, ``tgt`` frame i (dicts with xyz, normals)."""
-    return score_pairs(predictor, [(src, tgt, sequence_id, pair_index)], params)[0]
-
-
 def _uniform(items: list[tuple[dict, dict, str, int]]) -> bool:
     """The pairs can share one forward batch: same point counts, dense targets and planarity for all."""
     s0, t0 = items[0][0], items[0][1]
@@ -84,30 +68,48 @@ def _uniform(items: list[tuple[dict, dict, str, int]]) -> bool:
     return all((np.shape(s["xyz"]), np.shape(t["xyz"]), "dense_xyz" in t, "planarity" in s) == shape for s, t, _, _ in items)
 
 
-def _batch_inputs(items: list[tuple[dict, dict, str, int]]):
-    """Stacked clouds of uniform pairs and ``kw(reps)``: the keyword inputs for every pair repeated
-    ``reps`` times (pair-major)."""
-    srcs, tgts = [it[0] for it in items], [it[1] for it in items]
-    src_xyz = np.stack([np.asarray(s["xyz"], np.float64) for s in srcs])  # [G, N, 3]
-    src_n = np.stack([np.asarray(s["normals"], np.float64) for s in srcs])
-    tgt_xyz = np.stack([np.asarray(t["xyz"], np.float64) for t in tgts])
-    tgt_n = np.stack([np.asarray(t["normals"], np.float64) for t in tgts])
-    dense = "dense_xyz" in tgts[0]
-    planarity = np.stack([np.asarray(s["planarity"]) for s in srcs]) if "planarity" in srcs[0] else None
-    graphs = all("graphs" in x for x in srcs + tgts)
+class NetPredict:
+    """The net (a ``Predictor``) as ``ais.score_pairs``'s ``predict(src, tgt) -> T [B, 4, 4]`` over scan
+    dicts: one forward batch of B uniform pairs (stacked clouds and normals; the target scans for the
+    dense refinement where they carry a dense cloud; the sources' planarity and the scans' own kNN
+    graphs where present, both invariant under the rigid augmentations). ``extra``: fixed keyword
+    inputs of the net (``dense_iterations=0``: the augmented passes without dense refinement)."""
 
-    def kw(reps: int) -> dict:
-        out: dict[str, object] = {"tgt_dense": [t for t in tgts for _ in range(reps)]} if dense else {}
-        if planarity is not None:  # invariant to the rigid augmentations
-            out["src_planarity"] = np.repeat(planarity, reps, 0)
-        if graphs:  # so are the kNN graphs (a rigid motion keeps every distance): the scan's own
+    def __init__(self, predictor: Predictor, **extra):
+        self.predictor, self.extra = predictor, extra
+
+    def __call__(self, srcs: list[dict], tgts: list[dict]) -> np.ndarray:
+        src_xyz = np.stack([np.asarray(s["xyz"], np.float64) for s in srcs])  # [B, N, 3]
+        src_n = np.stack([np.asarray(s["normals"], np.float64) for s in srcs])
+        tgt_xyz = np.stack([np.asarray(t["xyz"], np.float64) for t in tgts])
+        tgt_n = np.stack([np.asarray(t["normals"], np.float64) for t in tgts])
+        kw: dict[str, object] = {"tgt_dense": list(tgts)} if "dense_xyz" in tgts[0] else {}
+        if "planarity" in srcs[0]:
+            kw["src_planarity"] = np.stack([np.asarray(s["planarity"]) for s in srcs])
+        if all("graphs" in x for x in [*srcs, *tgts]):  # the scans' own graphs: built once per scan
             from activelo_dist.model.net import stack_graphs
 
-            out["src_graphs"] = stack_graphs([x["graphs"] for x in srcs], reps)
-            out["tgt_graphs"] = stack_graphs([x["graphs"] for x in tgts], reps)
-        return out
+            kw["src_graphs"] = stack_graphs([s["graphs"] for s in srcs])
+            kw["tgt_graphs"] = stack_graphs([t["graphs"] for t in tgts])
+        return self.predictor(src_xyz, tgt_xyz, src_n, tgt_n, **kw, **self.extra)
 
-    return src_xyz, src_n, tgt_xyz, tgt_n, kw
+
+def move_scan(scan: dict, T_aug: np.ndarray) -> list[dict]:
+    """The c copies of a source scan moved by ``T_aug [c, 4, 4]`` (points and normals; the planarity
+    and kNN graphs it carries are invariant under a rigid motion and travel along)."""
+    xyz = augment_points(np.asarray(scan["xyz"], np.float64), T_aug)  # [c, N, 3]
+    normals = rotate_vectors(np.asarray(scan["normals"], np.float64), T_aug)
+    keep = {k: scan[k] for k in ("planarity", "graphs") if k in scan}
+    return [{"xyz": xyz[k], "normals": normals[k], **keep} for k in range(len(T_aug))]
+
+
+def target_residuals(src: dict, tgt: dict, T: np.ndarray) -> np.ndarray:
+    """Eq. 11's residuals of one pair: the source moved by ``T`` against the whole target cloud where
+    there is one (a sample of it would add sub-sampling misses), else against its sample."""
+    dense = "dense_xyz" in tgt
+    ref_xyz = np.asarray(tgt["dense_xyz" if dense else "xyz"], np.float64)
+    ref_n = np.asarray(tgt["dense_normals" if dense else "normals"], np.float64)
+    return point_to_plane_abs(np.asarray(src["xyz"], np.float64), ref_xyz, ref_n, T, tgt.get("tree") if dense else None)
 
 
 def predict_items(predictor: Predictor, items: list[tuple[dict, dict, str, int]]) -> np.ndarray:
@@ -117,8 +119,8 @@ def predict_items(predictor: Predictor, items: list[tuple[dict, dict, str, int]]
         return np.zeros((0, 4, 4))
     if len(items) > 1 and not _uniform(items):
         return np.concatenate([predict_items(predictor, [it]) for it in items])
-    src_xyz, src_n, tgt_xyz, tgt_n, kw = _batch_inputs(items)
-    return np.asarray(predictor(src_xyz, tgt_xyz, src_n, tgt_n, **kw(1)), np.float64).reshape(len(items), 4, 4)
+    T = NetPredict(predictor)([it[0] for it in items], [it[1] for it in items])
+    return np.asarray(T, np.float64).reshape(len(items), 4, 4)
 
 
 def score_pairs(
@@ -126,59 +128,33 @@ def score_pairs(
     items: list[tuple[dict, dict, str, int]],
     params: ScoreParams,
 ) -> list[dict]:
-    """SRL and PIL of several pairs ``(src, tgt, sequence_id, pair_index)``, in two forward batches.
+    """SRL and PIL of several pairs ``(src, tgt, sequence_id, pair_index)`` (``ais.score_pairs``), in
+    two forward batches: the pairs, then their c augmentations each.
 
-    The net's computation is per pair (per-pair k-d trees, solves and dense-iteration stops), so a
-    pair's score is the same in any batch (tested bit for bit against one pair at a time); the
-    batch only shares the per-operation cost, which dominates at a few hundred points a scan
-    (a pair alone ~5x the per-pair time of 16 together on one CPU thread).
+    The net's computation is per pair (per-pair k-d trees, solves and dense-iteration stops) and the
+    augmentations are seeded per pair, so a pair's score is the same in any batch (tested bit for bit
+    against one pair at a time); the batch only shares the per-operation cost, which dominates at a
+    few hundred points a scan (a pair alone ~5x the per-pair time of 16 together on one CPU thread).
+    Pairs that cannot share a batch (point counts, dense targets or planarity differ) go one at a time.
     """
     if not items:
         return []
     if len(items) > 1 and not _uniform(items):
         return [row for it in items for row in score_pairs(predictor, [it], params)]
-    G = len(items)
-    src_xyz, src_n, tgt_xyz, tgt_n, kw = _batch_inputs(items)
-    dense = "dense_xyz" in items[0][1]
-
-    # 1. prediction on the original pairs; Σ for the augmentations comes from it (never from GT).
-    T_pred = predictor(src_xyz, tgt_xyz, src_n, tgt_n, **kw(1))  # [G, 4, 4]
-    # 2. c augmentations of each Q_{i+1} (Eq. 16), seeded per pair, predicted in one batch.
-    c = int(params.n_augmentations)
-    T_aug = np.stack([
-        sample_augmentations(T_pred[g], params.aug_scale, c, pair_seed(params.seed, params.round_idx, it[2], it[3]))
-        for g, it in enumerate(items)
-    ])  # [G, c, 4, 4]
-    R_aug = T_aug[..., :3, :3]
-    # per pair (the same arithmetic whatever G is)
-    src_aug = np.concatenate([np.einsum("kij,nj->kni", R_aug[g], src_xyz[g]) + T_aug[g, :, None, :3, 3] for g in range(G)])
-    src_n_aug = np.concatenate([np.einsum("kij,nj->kni", R_aug[g], src_n[g]) for g in range(G)])
-    aug_kw = kw(c) if params.pil_dense else {**kw(c), "dense_iterations": 0}
-    pred_aug = predictor(src_aug, np.repeat(tgt_xyz, c, 0), src_n_aug, np.repeat(tgt_n, c, 0), **aug_kw)
-    pred_aug = np.asarray(pred_aug).reshape(G, c, 4, 4)
-    rows = []
-    for g, (_, tgt, sequence_id, pair_index) in enumerate(items):
-        # 3. SRL (Eq. 11): point-to-plane residuals of the source moved by the predicted pose, against
-        #    the whole target cloud where there is one (a sample of it would add sub-sampling misses).
-        ref_xyz = np.asarray(tgt["dense_xyz"], np.float64) if dense else tgt_xyz[g]
-        ref_n = np.asarray(tgt["dense_normals"], np.float64) if dense else tgt_n[g]
-        tree = tgt.get("tree") if dense else None
-        srl = scene_reconstruction(point_to_plane_abs(src_xyz[g], ref_xyz, ref_n, T_pred[g], tree), params.srl_max_residual_m)
-        # 4. PIL (Eq. 13-16): the augmented predictions mapped back, optionally relative to the
-        #    augmentations' own spread.
-        pil, var_r, var_t = prediction_inconsistency(unaugment(pred_aug[g], T_aug[g]))
-        if params.pil_normalise == "augmentation":
-            pil = normalised_inconsistency(var_r, var_t, augmentation_std(T_pred[g], params.aug_scale))
-        rows.append({
-            "sequence_id": sequence_id,
-            "pair_index": int(pair_index),
-            "srl": srl,
-            "pil": pil,
-            "var_r": var_r,
-            "var_t": var_t,
-            "pred_t_m": float(np.linalg.norm(T_pred[g][:3, 3])),
-        })
-    return rows
+    stats = ais.score_pairs(
+        NetPredict(predictor),
+        target_residuals,
+        [it[0] for it in items],
+        [it[1] for it in items],
+        [pair_seed(params.seed, params.round_idx, sid, k) for _, _, sid, k in items],
+        params.aug_scale,
+        int(params.n_augmentations),
+        move=move_scan,
+        predict_augmented=NetPredict(predictor) if params.pil_dense else NetPredict(predictor, dense_iterations=0),
+        max_residual=params.srl_max_residual_m,
+        normalise=params.pil_normalise == "augmentation",
+    )
+    return [{"sequence_id": sid, "pair_index": int(k), **row} for (_, _, sid, k), row in zip(items, stats, strict=True)]
 
 
 def model_predictor(model, device: str = "cpu") -> Predictor:

@@ -246,6 +246,10 @@ class KissICPOdometry(Odometry):
     def register_frame(self, points: np.ndarray, frame: int | None = None) -> np.ndarray:
         xyz = np.asarray(points)[:, :3].astype(np.float64)
         if self.correct_kitti_scan:
+            # KISS-ICP's KITTI vertical-angle correction is public only inside its KITTI dataset
+            # reader (``KITTIOdometryDataset.read_point_cloud``, which wants the whole folder and
+            # reads the files itself); for points in hand its own readers call this private binding,
+            # as here. tests/test_private_apis.py pins its name and its result.
             from kiss_icp.pybind import kiss_icp_pybind
 
             xyz = np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(xyz)))

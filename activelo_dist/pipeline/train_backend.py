@@ -6,6 +6,15 @@ even with a single worker. On a local cluster (worker 0 on 127.0.0.1) this backe
 socket itself to 127.0.0.1 and hands it to the store (``master_listen_fd``), so every listener
 of a local run stays on the loopback (tests/test_hardening.py checks it with psutil). On a real
 cluster (a routable worker address) it is Ray's own setup, unchanged.
+
+Why a subclass of a private class: Ray (2.60) has no public way to choose where the store
+listens. ``TorchConfig``'s public fields are ``backend``, ``init_method`` ("env" or "tcp") and
+``timeout_s``; both init methods end in ``dist.init_process_group(init_method=URL)``, whose
+TCPStore server binds every interface, and Ray exposes no hook between choosing the address and
+creating the store. So this module subclasses ``_TorchBackend`` and reuses the private
+``_set_torch_distributed_env_vars``. ``tests/test_private_apis.py`` pins every Ray name and
+signature used here (and TorchConfig's public fields: a new one may be the public way) so that a
+Ray upgrade that changes them fails there, by name, rather than inside a training run.
 """
 
 from __future__ import annotations

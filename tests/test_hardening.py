@@ -1,7 +1,7 @@
-"""Issue 12: each row of its table as a test (a user's mistake or an attacker's file, and what must happen).
+"""Hardening: a user's mistake or an attacker's file, and what must happen (one section per concern).
 
 Real parts: files on disk, the `activelo` CLI in a subprocess, a local Ray cluster for the
-listener checks, MLflow in SQLite. Row numbers refer to the issue's table.
+listener checks, MLflow in SQLite.
 """
 
 import json
@@ -33,7 +33,7 @@ def cli(*args, env=None, timeout=300, cwd=None):
 
 
 # ---------------------------------------------------------------------------------------------
-# 1: a crafted model.pt must not run code
+# a crafted model.pt must not run code
 # ---------------------------------------------------------------------------------------------
 class _Evil:
     def __init__(self, marker: Path):
@@ -53,7 +53,7 @@ def _evil_checkpoint(tmp_path: Path) -> tuple[Path, Path]:
     return ck, marker
 
 
-def test_row1_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path):
+def test_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path):
     from activelo_dist.model.infer import load_checkpoint
 
     ck, marker = _evil_checkpoint(tmp_path)
@@ -71,7 +71,7 @@ def test_row1_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path):
     assert not marker.exists()
 
 
-def test_row1_our_checkpoints_with_numpy_history_still_load(tmp_path):
+def test_our_checkpoints_with_numpy_history_still_load(tmp_path):
     import torch
 
     from activelo_dist.model.infer import read_checkpoint
@@ -90,7 +90,7 @@ def test_row1_our_checkpoints_with_numpy_history_still_load(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# 2: caches see file content
+# caches see file content
 # ---------------------------------------------------------------------------------------------
 def _itss(cfg_root: Path, catalog: Path, out: Path) -> ItssResult:
     from activelo_dist.config import load_config
@@ -105,7 +105,7 @@ def _feature(res: ItssResult, sid: str, col: str) -> float:
     return t[col][t["sequence_id"].index(sid)]
 
 
-def test_row2_edited_pose_file_and_fixed_scan_are_recomputed(tiny_pool, tmp_path):
+def test_edited_pose_file_and_fixed_scan_are_recomputed(tiny_pool, tmp_path):
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     root = cat.parent
     out = tmp_path / "sel" / "selection.json"
@@ -130,7 +130,7 @@ def test_row2_edited_pose_file_and_fixed_scan_are_recomputed(tiny_pool, tmp_path
     assert _itss(tmp_path / "r", cat, out).features_reused
 
 
-def test_row2_preprocessing_cache_recomputes_an_edited_scan(tmp_path):
+def test_preprocessing_cache_recomputes_an_edited_scan(tmp_path):
     from activelo_dist.data.preprocess import PreprocessParams, ScanCache
     from tests.helpers import write_fake_sequence
 
@@ -148,9 +148,9 @@ def test_row2_preprocessing_cache_recomputes_an_edited_scan(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# 3: outputs: not an input, no silent overwrite of a foreign file, atomic
+# outputs: not an input, no silent overwrite of a foreign file, atomic
 # ---------------------------------------------------------------------------------------------
-def test_row3_out_that_is_an_input_or_a_foreign_file_is_refused(tiny_pool, tmp_path):
+def test_out_that_is_an_input_or_a_foreign_file_is_refused(tiny_pool, tmp_path):
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     before = cat.read_bytes()
     root = f"storage.root={tmp_path / 'r'}"
@@ -172,7 +172,7 @@ def test_row3_out_that_is_an_input_or_a_foreign_file_is_refused(tiny_pool, tmp_p
     assert not list(tmp_path.glob(".*.tmp")) and not list(tmp_path.glob("*.tmp"))  # atomic: no leftovers
 
 
-def test_row3_output_location_checked_before_any_work(tiny_pool, tmp_path):
+def test_output_location_checked_before_any_work(tiny_pool, tmp_path):
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
@@ -190,7 +190,7 @@ def test_row3_output_location_checked_before_any_work(tiny_pool, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# 4: every listener of a local run on the loopback (Ray Train with 1 and 2 workers)
+# every listener of a local run on the loopback (Ray Train with 1 and 2 workers)
 # ---------------------------------------------------------------------------------------------
 def listeners_during(args: list, timeout: float = 300, output: Path | None = None) -> tuple[int, dict]:
     """Run the CLI; poll the LISTEN sockets of its process tree (psutil) until it exits.
@@ -231,7 +231,7 @@ def _loopback(ip: str) -> bool:
 
 @pytest.mark.ray
 @pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
-def test_row4_train_listens_on_loopback_only(tiny_pool, tmp_path, workers):
+def test_train_listens_on_loopback_only(tiny_pool, tmp_path, workers):
     rc, seen = listeners_during(["train", "--catalog", tiny_pool, "--sequences", "clear000", "--epochs", "1",
                                  "--set", f"storage.root={tmp_path / 'r'}", "--set", "tracking.enabled=false",
                                  "--set", "preprocessing.n_points=128", "--set", f"train.num_workers={workers}",
@@ -243,9 +243,9 @@ def test_row4_train_listens_on_loopback_only(tiny_pool, tmp_path, workers):
 
 
 # ---------------------------------------------------------------------------------------------
-# 5: one line for every failure a user can cause
+# one line for every failure a user can cause
 # ---------------------------------------------------------------------------------------------
-def test_row5_out_of_range_points_and_poses_rejected_at_read_time(tmp_path):
+def test_out_of_range_points_and_poses_rejected_at_read_time(tmp_path):
     from tests.helpers import write_fake_sequence
 
     root = write_fake_sequence(tmp_path / "d", "s0", n_frames=3)
@@ -263,7 +263,7 @@ def test_row5_out_of_range_points_and_poses_rejected_at_read_time(tmp_path):
         load_poses_file(pose_file)
 
 
-def test_row5_unreadable_files_are_one_line(tmp_path):
+def test_unreadable_files_are_one_line(tmp_path):
     from activelo_dist.config import load_config
     from activelo_dist.data.kitti import KittiSequence
     from tests.helpers import write_fake_sequence
@@ -286,7 +286,7 @@ def test_row5_unreadable_files_are_one_line(tmp_path):
     assert "bad.yaml: not UTF-8" in one_error_line(cli("itss", "--config", bad_yaml, "--out", tmp_path / "s.json"))
 
 
-def test_row5_and_6_baseline_goes_on_past_a_bad_sequence_and_fails_when_all_fail(tiny_pool, tmp_path):
+def test_baseline_goes_on_past_a_bad_sequence_and_fails_when_all_fail(tiny_pool, tmp_path):
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     root = cat.parent
     common = ["--catalog", cat, "--split", "test", "--set", f"storage.root={tmp_path / 'r'}",
@@ -307,7 +307,7 @@ def test_row5_and_6_baseline_goes_on_past_a_bad_sequence_and_fails_when_all_fail
     assert json.loads((tmp_path / "all.json").read_text())["n_failed"] == 3
 
 
-def test_row6_a_checkpoint_that_is_not_ours_fails_up_front(tiny_pool, tmp_path):
+def test_a_checkpoint_that_is_not_ours_fails_up_front(tiny_pool, tmp_path):
     import torch
 
     torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
@@ -318,12 +318,12 @@ def test_row6_a_checkpoint_that_is_not_ours_fails_up_front(tiny_pool, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# 7: credentials never shown
+# credentials never shown
 # ---------------------------------------------------------------------------------------------
 SECRET_URI = "http://alice:s3cr3t-pw@127.0.0.1:9/"  # discard port on the loopback: refused at once
 
 
-def test_row7_itss_runs_preflight_and_the_password_is_not_printed(tiny_pool, tmp_path):
+def test_itss_runs_preflight_and_the_password_is_not_printed(tiny_pool, tmp_path):
     r = cli("itss", "--catalog", tiny_pool, "--out", tmp_path / "s.json", "--local", "--u", 1,
             "--set", "itss.n_intervals=1", "--set", f"storage.root={tmp_path / 'r'}",
             env={"ACTIVELO_MLFLOW_URI": SECRET_URI})
@@ -334,7 +334,7 @@ def test_row7_itss_runs_preflight_and_the_password_is_not_printed(tiny_pool, tmp
     assert not (tmp_path / "r" / "features").exists() and not (tmp_path / "features.parquet").exists()
 
 
-def test_row7_mlflow_params_and_logs_are_redacted(tmp_path, monkeypatch):
+def test_mlflow_params_and_logs_are_redacted(tmp_path, monkeypatch):
     import logging
 
     from mlflow.tracking import MlflowClient
@@ -359,9 +359,9 @@ def test_row7_mlflow_params_and_logs_are_redacted(tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------------------------------------
-# 8, 9: frame names and sequence ids
+# frame names and sequence ids
 # ---------------------------------------------------------------------------------------------
-def test_row8_two_files_for_one_frame_and_loose_names_are_errors(tmp_path):
+def test_two_files_for_one_frame_and_loose_names_are_errors(tmp_path):
     from activelo_dist.data.catalog import build_catalog
     from tests.helpers import write_fake_sequence
 
@@ -377,7 +377,7 @@ def test_row8_two_files_for_one_frame_and_loose_names_are_errors(tmp_path):
         build_catalog(root)
 
 
-def test_row9_sequence_ids_with_separators_or_dotdot_are_refused(tmp_path):
+def test_sequence_ids_with_separators_or_dotdot_are_refused(tmp_path):
     from activelo_dist.data.catalog import make_catalog
     from activelo_dist.data.preprocess import PreprocessParams, ScanCache
 
@@ -391,9 +391,9 @@ def test_row9_sequence_ids_with_separators_or_dotdot_are_refused(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# 10: strict config types
+# strict config types
 # ---------------------------------------------------------------------------------------------
-def test_row10_strict_config_types_and_empty_root(tmp_path):
+def test_strict_config_types_and_empty_root(tmp_path):
     from activelo_dist.config import load_config
 
     with pytest.raises(ConfigError, match=r"'itss\.u' must be int, got bool True"):
@@ -410,9 +410,9 @@ def test_row10_strict_config_types_and_empty_root(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
-# 12: a command to check a pool before a long job
+# a command to check a pool before a long job
 # ---------------------------------------------------------------------------------------------
-def test_row12_data_validate_names_the_bad_scan_and_exits_1(tiny_pool, tmp_path):
+def test_data_validate_names_the_bad_scan_and_exits_1(tiny_pool, tmp_path):
     cat = copy_pool(tiny_pool, tmp_path / "pool")
     r = cli("data", "validate", cat)
     assert r.returncode == 0 and "8 of 8 sequences ok, 0 bad" in r.stdout, r.stdout + r.stderr
@@ -432,14 +432,14 @@ def test_row12_data_validate_names_the_bad_scan_and_exits_1(tiny_pool, tmp_path)
 
 
 # ---------------------------------------------------------------------------------------------
-# 11: a quiet console (and the listeners of a whole `activelo run`)
+# a quiet console (and the listeners of a whole `activelo run`)
 # ---------------------------------------------------------------------------------------------
 RUN_CFG = TINY_LOOP_CONFIG.replace("{experiment}", "quiet")
 
 
 @pytest.mark.slow
 @pytest.mark.ray
-def test_row11_run_is_quiet_loopback_only_and_paths_are_not_doubled(tiny_pool, tmp_path):
+def test_run_is_quiet_loopback_only_and_paths_are_not_doubled(tiny_pool, tmp_path):
     root = tmp_path / "quiet"  # named after the experiment, like runs/quickstart
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text(RUN_CFG.format(root=root, catalog=tiny_pool))

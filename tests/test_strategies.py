@@ -74,9 +74,15 @@ def test_srl_and_pil_are_eq17_weights_and_match_their_columns():
     table = {"sequence_id": np.array(ids, dtype=object),
              "srl": rng.gamma(2.0, 0.1, 50), "pil": rng.gamma(0.5, 1.0, 50)}
     table["srl"][3] = np.nan
-    a = ActiveLO(0.7, 1.3, 1e-3)
-    np.testing.assert_allclose(a.compute_score(table, None), eq17(table["srl"], table["pil"], 0.7, 1.3, 1e-3),
-                               equal_nan=True)
+    # Eq. 17 by hand on SCORES, α = 0.7, β = 1.3, PIL floor 1.5: SRL pct (4 finite) a .125, c .375,
+    # b = e .75; PIL floored to [4, 1.5, 2, 3, 1.5], pct (5) a .9, b = e .2, c .5, d .7;
+    # a .7·.125 + 1.3·.9 = 1.2575, b = e .525 + .26 = .785, c .2625 + .65 = .9125, d NaN (SRL NaN)
+    hand = [1.2575, 0.785, 0.9125, np.nan, 0.785]
+    np.testing.assert_allclose(eq17(SCORES["srl"], SCORES["pil"], 0.7, 1.3, 1.5), hand, rtol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(ActiveLO(0.7, 1.3, 1.5).compute_score(SCORES, None), hand, rtol=1e-12, equal_nan=True)
+    # a weight of 0 leaves its term out, NaN included: PIL only, d .7·1.3
+    np.testing.assert_allclose(eq17(SCORES["srl"], SCORES["pil"], 0.0, 1.3, 1.5), [1.17, 0.26, 0.65, 0.91, 0.26],
+                               rtol=1e-12)
     assert isinstance(SRLOnly(), ActiveLO) and (SRLOnly().srl_weight, SRLOnly().pil_weight) == (1.0, 0.0)
     assert (PILOnly().srl_weight, PILOnly().pil_weight) == (0.0, 1.0)
     # (1, 0) orders exactly as the raw SRL column, (0, 1) as PIL (all above the floor here)

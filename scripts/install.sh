@@ -17,4 +17,4 @@ else
   $PIP install -q "torch==2.13.0"
 fi
 $PIP install -q -e ".[dev]"
-python -c "import torch, open3d, ray; assert not torch.cuda.is_available() or True; print('installed: torch', torch.__version__, '| open3d', open3d.__version__, '| ray', ray.__version__)"
+python -c "import torch, open3d, ray; assert torch.__version__.split('+')[0] == '2.13.0', 'torch ' + torch.__version__ + ' is not the pinned 2.13.0'; print('installed: torch', torch.__version__, '| open3d', open3d.__version__, '| ray', ray.__version__)"

@@ -12,7 +12,7 @@ from activelo_dist.config import load_config
 from activelo_dist.core.se3 import euler_to_rotation, make_se3, se3_inverse, so3_exp, transform_points
 from activelo_dist.data.kitti import write_scan, write_sequence_meta
 from activelo_dist.model.infer import load_checkpoint, predict_pair, predict_pairs, predict_sequence
-from activelo_dist.model.loss import LossParams, odometry_loss, point_to_plane_residuals, pose_error
+from activelo_dist.model.loss import LossParams, odometry_loss, point_to_plane_terms, pose_error
 from activelo_dist.model.net import (
     NetParams,
     OdometryNet,
@@ -298,18 +298,19 @@ def test_point_to_plane_residuals_measure_the_offset_along_the_normal():
     n = np.tile([0.0, 0.0, 1.0], (500, 1))
     src = tgt[:200] + [0.0, 0.0, 0.25]
     T = torch.eye(4, dtype=torch.float64)
-    r = point_to_plane_residuals(torch.tensor(src), torch.tensor(tgt), torch.tensor(n), T)
+    S, Q, N = torch.tensor(src)[None], torch.tensor(tgt)[None], torch.tensor(n)[None]
+    r = point_to_plane_terms(S, Q, N, T[None])[0]  # the loss's and the SRL's residuals
     assert r.shape == (1, 200)
     np.testing.assert_allclose(r.numpy(), 0.25, atol=1e-5)
     T_fix = torch.tensor(make_se3(np.eye(3), [0.0, 0.0, -0.25]))
-    assert float(point_to_plane_residuals(torch.tensor(src), torch.tensor(tgt), torch.tensor(n), T_fix).max()) < 1e-5
+    assert float(point_to_plane_terms(S, Q, N, T_fix[None])[0].max()) < 1e-5
 
 
 def test_residuals_of_the_true_pose_are_smaller_than_of_its_inverse():
     """The convention: T = T_tgt_src maps the source (later frame) onto the target (earlier frame)."""
     S, T, _, nT, G = make_pairs(4, 512, seed=9)
-    r_true = point_to_plane_residuals(S, T, nT, G).mean(1)
-    r_inv = point_to_plane_residuals(S, T, nT, torch.linalg.inv(G)).mean(1)
+    r_true = point_to_plane_terms(S, T, nT, G)[0].mean(1)
+    r_inv = point_to_plane_terms(S, T, nT, torch.linalg.inv(G))[0].mean(1)
     assert (r_true < 0.6 * r_inv).all()
 
 

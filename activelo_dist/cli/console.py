@@ -146,10 +146,6 @@ class QuietConsole:
             self._line_open = False
 
 
-def log_path_for(folder: Path, command: str) -> Path:
-    return Path(folder) / "logs" / f"{command}.log"
-
-
 class RunDisplay:
     """The progress line of ``activelo run``: strategy × seed, round k/N, phase, epoch and loss, ETA."""
 

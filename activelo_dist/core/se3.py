@@ -129,19 +129,6 @@ def pose_to_vector(T: np.ndarray) -> np.ndarray:
     return np.concatenate([T[..., :3, 3], rotation_to_euler(T[..., :3, :3])], axis=-1)
 
 
-def vector_to_pose(v: np.ndarray) -> np.ndarray:
-    """``(x, y, z, roll, pitch, yaw) [..., 6] -> [..., 4, 4]``."""
-    v = np.asarray(v, dtype=np.float64)
-    return make_se3(euler_to_rotation(v[..., 3:]), v[..., :3])
-
-
-def project_to_so3(M: np.ndarray) -> np.ndarray:
-    """Nearest rotation (SVD) to a 3x3 matrix."""
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def _se3_V(w: np.ndarray) -> np.ndarray:
     """The left Jacobian ``V`` of SO(3) (``t = V rho`` in ``se3_exp``). ``[..., 3] -> [..., 3, 3]``."""
     theta = np.linalg.norm(w, axis=-1)[..., None, None]

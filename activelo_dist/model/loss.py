@@ -111,17 +111,6 @@ def point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T, trees=None) -> tuple[
     return r, dist
 
 
-def point_to_plane_residuals(
-    src_xyz: torch.Tensor, tgt_xyz: torch.Tensor, tgt_normals: torch.Tensor, T: torch.Tensor
-) -> torch.Tensor:
-    """Absolute point-to-plane residuals ``[B, N]`` of the source moved by ``T [B,4,4]`` (T_tgt_src)."""
-    if src_xyz.dim() == 2:
-        src_xyz, tgt_xyz, tgt_normals = src_xyz[None], tgt_xyz[None], tgt_normals[None]
-    if T.dim() == 2:
-        T = T[None]
-    return point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T)[0]
-
-
 def huber(r: torch.Tensor, delta: float) -> torch.Tensor:
     a = r.abs()
     return torch.where(a <= delta, 0.5 * a * a / delta, a - 0.5 * delta)

@@ -30,7 +30,8 @@ import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
-from activelo_dist.core.selection import equal_count_intervals, select_exact, select_plain_milp  # noqa: E402
+from activelo_dist.core.itss import select_plain_milp  # noqa: E402
+from activelo_dist.core.selection import equal_count_intervals, select_exact  # noqa: E402
 from activelo_dist.core.trajectory import diversity_scores, pool_term_stats, raw_terms  # noqa: E402
 
 COLS = ["row_index", "s_o", "v_mean", "theta_std", "l_std", "v_std", "turn_speed_sum", "length_m"]

@@ -9,8 +9,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from activelo_dist.config import load_config
+from activelo_dist.core.itss import select_plain_milp
 from activelo_dist.core.se3 import euler_to_rotation, make_se3, se3_inverse, transform_points
-from activelo_dist.core.selection import select_exact, select_plain_milp
+from activelo_dist.core.selection import select_exact
 from activelo_dist.data.catalog import make_catalog, sequence_row_from_disk, write_catalog
 from activelo_dist.data.features_io import FeatureParams
 from activelo_dist.data.kitti import write_scan, write_sequence_meta

@@ -1,4 +1,4 @@
-"""ITSS selection program (core/selection.py): intervals, errors, exact reduction vs plain MILP."""
+"""ITSS selection program (core/itss.py, core/selection.py): intervals, errors, exact reduction vs plain MILP."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
+from activelo_dist.core.itss import PLAIN_MAX_SEQUENCES, select, select_plain_milp
 from activelo_dist.core.selection import (
     equal_count_intervals,
     equal_width_intervals,
@@ -15,7 +16,6 @@ from activelo_dist.core.selection import (
     min_cover_size,
     select_exact,
     select_knapsack,
-    select_plain_milp,
     shard_candidates,
     solve_candidates,
 )
@@ -191,6 +191,37 @@ def test_exact_equals_plain_milp_objective_on_random_pools(seed):
         assert exact.objective == pytest.approx(plain.objective, abs=1e-7), (N, u, structure)
         assert exact.n_variables <= n_so + n_v + n_so * n_v
         assert exact.n_fixed == max(0, u - n_so - n_v)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_plain_program_and_reduction_pick_the_same_sequences_where_scores_are_distinct(seed):
+    """With distinct scores Eq. 10 has one optimum (generically): the plain program and the
+    reduction return the same sequences, not only the same objective."""
+    rng = np.random.default_rng(2000 + seed)
+    structure = ["random", "diagonal", "few_cells", "score_aligned"][seed % 4]
+    pool = random_pool(rng, int(rng.choice([11, 60, 400])), structure)
+    assert pool is not None
+    c, a, b, n_so, n_v = pool
+    c = c + rng.uniform(0, 1e-3, len(c))  # break the pool's deliberate ties
+    need = min_cover_size(a, b, n_so, n_v)
+    for u in sorted({need, n_so + n_v, min(len(c), 6)}):
+        if u < need or u > len(c):
+            continue
+        plain = select_plain_milp(c, a, b, u, n_so, n_v, mip_rel_gap=0.0)
+        exact = select_exact(c, a, b, u, n_so, n_v)
+        assert plain.status == exact.status == "optimal"
+        assert plain.selected.tolist() == exact.selected.tolist(), (structure, len(c), u)
+
+
+def test_select_uses_the_plain_program_for_small_pools_and_the_reduction_beyond():
+    rng = np.random.default_rng(5)
+    for N, method in ((40, "plain_milp"), (PLAIN_MAX_SEQUENCES, "plain_milp"), (PLAIN_MAX_SEQUENCES + 1, "exact")):
+        c, a, b = rng.uniform(0, 10, N), rng.integers(0, 2, N), rng.integers(0, 2, N)
+        res = select(c, a, b, 6, 2, 2)
+        assert res.method == method and res.status == "optimal"
+        assert res.selected.tolist() == select_exact(c, a, b, 6, 2, 2).selected.tolist()
+    with pytest.raises(SelectionError, match="larger than the pool"):
+        select(np.ones(3), np.array([0, 1, 0]), np.array([0, 0, 1]), 4)
 
 
 def test_shard_candidates_merge_to_the_single_shard_candidates():

@@ -1,4 +1,5 @@
-"""ITSS selection program (paper Sec. "Linear Programming Selection Process", Eq. 10).
+"""ITSS selection program (paper Sec. "Linear Programming Selection Process", Eq. 10): intervals,
+checks, and the exact reduction for large pools (the program as written is ``core/itss.py``).
 
     maximise   Σ_s (F_Var(s) + F_Impor(s)) x_s                                  (Eq. 10)
     subject to Σ_s x_s = u,   x_s ∈ {0, 1},
@@ -7,8 +8,8 @@
 Intervals: the pool's values sorted ascending and cut into ``n_intervals`` equal-count groups
 (``equal_count_intervals``); a sequence's *cell* is its (s_o interval, v̄ interval) pair.
 
-Cluster scale: the plain MILP (``select_plain_milp``) hands one binary per sequence to the
-solver. ``select_exact`` solves the same program exactly from a candidate set of at most
+Cluster scale: the plain MILP (``core/itss.select_plain_milp``) hands one binary per sequence to
+the solver. ``select_exact`` solves the same program exactly from a candidate set of at most
 ``u + #cells`` sequences and gives the solver at most ``k + #cells`` binaries, where
 ``k = n_so + n_v`` is the number of coverage rows. Order the pool by (score desc, index asc);
 ``top(j)`` is the first j sequences of that order.
@@ -290,32 +291,6 @@ def _highs_bound_gap(info, objective: float) -> tuple[float | None, float | None
 
 
 # ---------------------------------------------------------------------------------------------
-# Plain MILP (reference; one binary per sequence)
-# ---------------------------------------------------------------------------------------------
-def select_plain_milp(scores, so_cell, v_cell, u: int, n_so: int | None = None, n_v: int | None = None,
-                      time_limit_s: float | None = None) -> SelectionResult:
-    """Eq. 10 handed to HiGHS as is (one binary per sequence).
-
-    Status ``optimal`` when HiGHS proved optimality, ``timeout`` when the time limit stopped it
-    (the incumbent, if any, is returned with HiGHS' bound and gap).
-    """
-    c, a, b = _as_arrays(scores, so_cell, v_cell)
-    n_so, n_v = _n_intervals(a, n_so), _n_intervals(b, n_v)
-    _check_request(c, a, b, u, n_so, n_v, len(c))
-    M = _coverage_matrix(a, b, n_so, n_v)
-    prob, x, elapsed, info = _solve_binary(c, lambda x: [cp.sum(x) == u, M @ x >= 1], len(c), time_limit_s)
-    status = "optimal" if prob.status == cp.OPTIMAL else ("timeout" if prob.status == cp.USER_LIMIT else str(prob.status))
-    sel = np.zeros(0, dtype=np.int64)
-    obj = float("nan")
-    if x.value is not None:
-        cand = np.flatnonzero(x.value > 0.5)
-        if len(cand) == u and np.all(M[:, cand].sum(axis=1) >= 1):  # a real incumbent, not garbage
-            sel, obj = cand, float(c[cand].sum())
-    bound, gap = _highs_bound_gap(info, obj) if np.isfinite(obj) else (None, None)
-    return SelectionResult(sel, obj, status, "plain_milp", len(c), solve_time_s=elapsed, bound=bound, gap=gap)
-
-
-# ---------------------------------------------------------------------------------------------
 # Exact reduction: candidates per shard, merge, tiny MILP
 # ---------------------------------------------------------------------------------------------
 @dataclass
@@ -444,7 +419,7 @@ def solve_candidates(cands: Candidates, u: int, n_so: int, n_v: int, time_limit_
 
 def select_exact(scores, so_cell, v_cell, u: int, n_so: int | None = None, n_v: int | None = None,
                  time_limit_s: float | None = None) -> SelectionResult:
-    """Eq. 10, exactly, via the reduction (one shard). Same optimum objective as ``select_plain_milp``."""
+    """Eq. 10, exactly, via the reduction (one shard). Same optimum objective as ``itss.select_plain_milp``."""
     t0 = time.perf_counter()
     c, a, b = _as_arrays(scores, so_cell, v_cell)
     n_so, n_v = _n_intervals(a, n_so), _n_intervals(b, n_v)

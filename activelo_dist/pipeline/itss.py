@@ -8,7 +8,7 @@
 3. sequences whose features failed (or have no scan pair, so no s_o) are quarantined and
    listed in the output (``data.strict`` turns that into an error);
 4. pool-level scores F_Var + F_Impor (Eq. 8-9) with the configured normalisation;
-5. equal-count intervals of s_o and v̄, then the exact selection (Eq. 10; core/selection.py)
+5. equal-count intervals of s_o and v̄, then the exact selection (Eq. 10; core/itss.py)
    or, with ``itss.budget_kind`` frames/metres, the knapsack with its optimality gap;
 6. ``SELECTION.json`` and ``features.parquet`` written, both logged to MLflow (run "itss").
 
@@ -29,13 +29,13 @@ import numpy as np
 import pyarrow as pa
 
 from activelo_dist.config import Config
+from activelo_dist.core.itss import select
 from activelo_dist.core.selection import (
     Candidates,
     Intervals,
     SelectionResult,
     make_intervals,
     merge_candidates,
-    select_exact,
     select_knapsack,
     shard_candidates,
     solve_candidates,
@@ -255,7 +255,7 @@ def _solve(cfg: Config, sc: _Scored, u: int):
     """The integer program: exactly u sequences, or a frame / length budget (knapsack)."""
     it = cfg.itss
     if it.budget_kind == "sequences":
-        return select_exact(sc.score, sc.so_cell, sc.v_cell, u, sc.so_iv.n, sc.v_iv.n, time_limit_s=it.time_limit_s)
+        return select(sc.score, sc.so_cell, sc.v_cell, u, sc.so_iv.n, sc.v_iv.n, time_limit_s=it.time_limit_s)
     if not it.budget > 0:
         raise SelectionError(f"itss.budget_kind = {it.budget_kind!r} needs itss.budget > 0 ({it.budget_kind}), got {it.budget}")
     costs = _col(sc.table, "n_frames" if it.budget_kind == "frames" else "length_m")

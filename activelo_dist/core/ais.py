@@ -30,7 +30,7 @@ Choices the paper leaves open, made explicit here:
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -143,7 +143,7 @@ def score_pairs(
     alpha: float,
     c: int,
     *,
-    move: Callable[[Any, np.ndarray], Sequence[Any]] = augment_points,
+    move: Callable[[Any, np.ndarray], Iterable[Any]] = augment_points,
     predict_augmented: Predict | None = None,
     max_residual: float = np.inf,
     normalise: bool = True,

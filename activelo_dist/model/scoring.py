@@ -13,7 +13,7 @@ the number of workers or on the order of batches (tested bit for bit).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,7 +78,7 @@ class NetPredict:
     def __init__(self, predictor: Predictor, **extra):
         self.predictor, self.extra = predictor, extra
 
-    def __call__(self, srcs: list[dict], tgts: list[dict]) -> np.ndarray:
+    def __call__(self, srcs: Sequence[dict], tgts: Sequence[dict]) -> np.ndarray:
         src_xyz = np.stack([np.asarray(s["xyz"], np.float64) for s in srcs])  # [B, N, 3]
         src_n = np.stack([np.asarray(s["normals"], np.float64) for s in srcs])
         tgt_xyz = np.stack([np.asarray(t["xyz"], np.float64) for t in tgts])

@@ -141,7 +141,7 @@ def test_prepare_scan_has_the_preprocessing_sample_and_lazy_normals(kitti_root):
 
     pts = read_scan(scan_file(kitti_root, "03", 0), 4)
     pp = PreprocessParams()
-    full = preprocess_scan(pts, **{**pp.to_dict(), "seed": 11})
+    full = preprocess_scan(pts, **{**pp.model_dump(), "seed": 11})
     lazy = prepare_scan(pts, pp, 11)
     for k in ("xyz", "normals", "planarity", "dense_xyz"):
         np.testing.assert_array_equal(lazy[k], full[k])

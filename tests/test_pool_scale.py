@@ -1,5 +1,5 @@
 """Large pools: a sharded catalog everywhere a catalog goes, and the 10³ version of
-benchmarks/pool_scale.py (the 10⁴/10⁵ figures in docs/cluster.md come from the same script)."""
+benchmarks/perf/pool_scale.py (the 10⁴/10⁵ figures in docs/cluster.md come from the same script)."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ from activelo_dist.data.catalog import (
     write_catalog,
     write_catalog_shards,
 )
+from activelo_dist.data.synth.replicated import make_pool
 from activelo_dist.errors import DataError
-from benchmarks.pool_scale import make_pool
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -127,7 +127,7 @@ def test_pool_scale_benchmark_1e3(tmp_path):
     """The benchmark at N = 10³: every stage runs on the real path and the driver's bookkeeping
     does not grow with the pool (state file, MLflow rows, per-sequence driver time)."""
     work = tmp_path / "work"
-    cmd = [sys.executable, str(REPO / "benchmarks" / "pool_scale.py"), "--sizes", "1000", "--work", str(work),
+    cmd = [sys.executable, str(REPO / "benchmarks" / "perf" / "pool_scale.py"), "--sizes", "1000", "--work", str(work),
            "--shard-rows", "300", "--keep", "--set", "ais.num_actors=2", "--set", "ais.max_pairs_per_sequence=1",
            "--set", "ais.n_augmentations=2", "--set", "preprocessing.n_points=128"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=REPO)
@@ -190,13 +190,14 @@ def test_distributed_quarantine_matches_in_process(tmp_path, ray_local):
 
 
 def test_scoring_work_benchmark_measures_cold_and_warm_cache(tmp_path):
-    """benchmarks/scoring_work.py, small: the cold pass (preprocessing + cache writes) costs more
+    """benchmarks/perf/scoring_work.py, small: the cold pass (preprocessing + cache writes) costs more
     than the warm one (cache reads), both are real CPU figures, and the cache it wrote is gone."""
-    out = subprocess.run([sys.executable, "benchmarks/scoring_work.py", "--work", str(tmp_path / "w"), "--batches", "2",
+    out = subprocess.run([sys.executable, "benchmarks/perf/scoring_work.py", "--work", str(tmp_path / "w"), "--batches", "2",
                           "--set", "ais.batch_size=4"], capture_output=True, text=True, timeout=300, cwd=REPO)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert Path(res["package"]).name == "activelo_dist"  # the package it imported (for side-by-side runs)
+    assert res["run"]["package"] == res["package"] and res["run"]["cpu_s"] > 0  # the harness stamp
     assert res["cold_ms_per_seq"] > res["warm_ms_per_seq"] > 0
     assert res["cache_kb_per_seq"] > 1
     assert not (tmp_path / "w" / "scoring_work_cache").exists()

@@ -96,10 +96,23 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         _validate(read_catalog(catalog), str(catalog), point_columns, scans, strict, out)
 
     @data_app.command("inspect")
-    def inspect(catalog: Path = typer.Argument(..., help="catalog.parquet or a folder of parquet shards")) -> None:
+    def inspect(
+        catalog: Path = typer.Argument(..., help="catalog.parquet or a folder of parquet shards"),
+        stats: bool = typer.Option(False, "--stats", help="Per split/group figures instead (m/frame, points, snow "
+                                   "and moving-object shares, scenes, bytes, KITTI segments); last line JSON."),
+    ) -> None:
         """Summarise a catalog: sequences per split/group/weather, frames, length."""
         from activelo_dist.data.catalog import read_catalog, summarize_catalog
 
+        if stats:
+            import json
+
+            from activelo_dist.data.catalog_stats import catalog_stats, stats_flat, stats_markdown
+
+            groups = catalog_stats(read_catalog(catalog))
+            typer.echo(stats_markdown(groups))
+            typer.echo(json.dumps(stats_flat(groups)))
+            return
         typer.echo(summarize_catalog(read_catalog(catalog)))
 
     @data_app.command("import")

@@ -115,11 +115,25 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         tracking_uri: str = typer.Option("", help="MLflow URI for --experiment (default: the config's)."),
         force: bool = typer.Option(False, "--force", help="Write into a folder whose table.md/table.json "
                                    "`activelo compare` or `activelo run` did not write."),
+        by_scene: bool = typer.Option(False, "--by-scene", help="Instead: evaluation JSONs side by side, by test "
+                                      "group, by scene type and per sequence (by_scene.md/.json in --out)."),
+        results: list[Path] = typer.Option(None, "--results", help="With --by-scene: evaluation JSONs (repeatable; "
+                                           "default: the baselines' and each run's last evaluation)."),
+        catalog: Path = typer.Option(None, "--catalog", help="With --by-scene: the catalog with the scene column "
+                                     "(default: the one the first JSON names)."),
     ) -> None:
         """Table I, the per-sequence tables and the analysis fixed in the config's `compare` section."""
         from activelo_dist.data.outputs import claim_folder
 
         cfg = load(config, overrides)
+        if by_scene:
+            from activelo_dist.cli.by_scene import by_scene_command
+
+            folder = runs if runs is not None else cfg.experiment_dir()
+            base = baselines if baselines is not None else (
+                folder / "baselines" if runs is not None else cfg.root_path() / "baselines")
+            by_scene_command(out, list(results or []), catalog, folder, base, force)
+            return
         claim_folder(out, "activelo compare", force=force, files=COMPARE_FILES, accept=["activelo run"])
         from activelo_dist.pipeline.compare import compare as from_mlflow
         from activelo_dist.pipeline.compare import compare_runs

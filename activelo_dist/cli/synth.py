@@ -21,6 +21,8 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                                          help="KITTI poses folder (00.txt…10.txt) for presets replaying KITTI "
                                               "(default: data.kitti_poses)."),
         no_ray: bool = typer.Option(False, "--no-ray", help="Generate in this process, without Ray."),
+        only: list[str] = typer.Option(None, "--only", help="Only these splits (pool, test, val) or sequence ids "
+                                       "of the preset (repeatable); the catalog lists just them."),
         force: bool = typer.Option(False, "--force", help="Write into an existing folder holding files "
                                    "`activelo data synth` did not write."),
         verbose: bool = VerboseOpt,
@@ -50,6 +52,7 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
                 progress=True,
                 ray_cfg=cfg.ray.model_copy(update={"num_cpus": max(1, workers)}) if not cfg.ray.address else cfg.ray,
                 in_process=no_ray,
+                only=list(only or []),
             )
         typer.echo(summarize_catalog(read_catalog(path)))
         typer.echo(f"wrote {path} in {time.perf_counter() - t0:.1f} s")

@@ -4,7 +4,7 @@ One catalog row per sequence; each worker task runs ``data.features_io.sequence_
 the rows of its batch one after another, which streams the scans (two in memory at most). A
 batch holds about ``PAIRS_PER_BATCH`` scan pairs of work (``rows_per_batch``): one row per batch
 cost ~4 ms of Ray Data bookkeeping per sequence, more than the work of a short sequence
-(benchmarks/pool_scale.py), while a real 1000-scan sequence still gets a batch of its own.
+(benchmarks/perf/pool_scale.py), while a real 1000-scan sequence still gets a batch of its own.
 The catalog is cut into blocks, at least four per worker, so the rows spread over all workers.
 Per-sequence failures are caught in the worker and returned as a row with ``error`` set; the
 driver quarantines them (or fails, with ``strict``).

@@ -11,7 +11,7 @@ stage would need CPUs that a full actor pool holds on a small machine) and an ac
 bounded by one sequence's pair statistics plus two scans. A batch holds as many sequences as
 make about ``ais.batch_size`` pairs, the actor's forward batch (one for real sequences of tens
 of pairs, tens for tiny ones): one sequence a batch cost several ms of Ray Data bookkeeping per
-sequence (benchmarks/pool_scale.py), more than scoring a short sequence.
+sequence (benchmarks/perf/pool_scale.py), more than scoring a short sequence.
 """
 
 from __future__ import annotations

@@ -66,6 +66,23 @@ def _run_ray(specs: list[SequenceSpec], out_root: Path, workers: int, progress: 
     return rows
 
 
+def select_specs(specs: list[SequenceSpec], only: list[str], preset_name: str) -> list[SequenceSpec]:
+    """The specs whose split or sequence id is named in ``only`` (preset order); ConfigError naming
+    any name that is neither a split nor a sequence of the preset."""
+    from activelo_dist.data.catalog import SPLITS
+    from activelo_dist.errors import ConfigError
+
+    ids = {s.sequence_id for s in specs}
+    unknown = [w for w in only if w not in SPLITS and w not in ids]
+    if unknown:
+        raise ConfigError(f"--only {', '.join(unknown)}: neither a split ({', '.join(SPLITS)}) nor a sequence of "
+                          f"preset '{preset_name}' (its ids: {', '.join(sorted(ids)[:6])}{', …' if len(ids) > 6 else ''})")
+    chosen = [s for s in specs if s.split in only or s.sequence_id in only]
+    if not chosen:
+        raise ConfigError(f"--only {', '.join(only)}: no sequence of preset '{preset_name}' is in it")
+    return chosen
+
+
 def generate_pool(
     preset_name: str,
     out_dir: str | Path,
@@ -75,17 +92,22 @@ def generate_pool(
     progress: bool = True,
     ray_cfg: RayConfig | None = None,
     in_process: bool = False,
+    only: list[str] | None = None,
 ) -> Path:
     """Generate preset ``preset_name`` under ``out_dir`` (KITTI layout) and write its catalog.
 
     ``kitti_poses``: KITTI poses folder for presets that replay real trajectories (default
     ``DataConfig().kitti_poses``); a missing folder raises DataError naming --kitti-poses /
     data.kitti_poses. ``workers``: sequences generated at once (Ray tasks of one CPU each);
-    ``in_process``: no Ray, one sequence after another in this process. Returns the catalog path.
+    ``in_process``: no Ray, one sequence after another in this process. ``only``: split names
+    (pool, test, val) and sequence ids; just those sequences are generated and catalogued
+    (``select_specs``). Returns the catalog path.
     """
     if kitti_poses is None:
         kitti_poses = DataConfig().kitti_poses
     specs = build_preset(preset_name, seed=seed, kitti_poses=kitti_poses)
+    if only:
+        specs = select_specs(specs, only, preset_name)
     out_root = Path(out_dir).expanduser().resolve()
     out_root.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(out_root / TMP_DIR, ignore_errors=True)  # leftovers of a killed run

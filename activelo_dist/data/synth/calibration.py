@@ -91,7 +91,7 @@ def load_wads(root: str | Path, sequence: str = "36") -> list[tuple[np.ndarray, 
     return out
 
 
-# Scenes and seeds of the calibration (benchmarks/snow_calibration.py, tests/test_snow_calibration.py).
+# Scenes and seeds of the calibration (benchmarks/science/snow_calibration.py, tests/test_snow_calibration.py).
 CALIBRATION_SCENES = ("suburban", "urban", "open")
 CALIBRATION_SEEDS = (1, 2)
 HEAVY_SNOW_MM_H = 5.0  # the generator's heavy snow, calibrated on WADS

@@ -38,7 +38,7 @@ Quantities (R: snowfall rate in mm/h liquid-water equivalent; r: range in m):
   is not resolved) and rounded down to ``flake_intensity_step`` = 0.01, one count of a
   Velodyne-style reflectivity scale (100 counts = white diffuse target). No additive intensity
   noise (that noise stands for surface texture). So ~97 % of flake echoes read 0, as in WADS.
-* Calibration (calibration.py, benchmarks/snow_calibration.py, docs/synth.md): D_m, eta, r0, r1
+* Calibration (calibration.py, benchmarks/science/snow_calibration.py, docs/synth.md): D_m, eta, r0, r1
   and the intensity floor are fitted so that heavy snow, taken as **5 mm/h** (visibility 0.33 km),
   reproduces WADS's labelled heavy-snow scans over several generated BENCH32 scans of suburban,
   urban and open scenes: falling snow ~5.5 % of the points, its range profile 0-2 / 2-5 / 5-10 /

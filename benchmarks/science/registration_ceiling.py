@@ -11,7 +11,7 @@ preprocessing (60 m crop, 0.3 m voxels, 512-point source sample, dense voxel tar
   several iteration counts;
 - ``net``: a checkpoint (``--checkpoint``), constant-velocity start, on the same pairs.
 
-    python benchmarks/registration_ceiling.py [--kitti ../shared/data/kitti] [--checkpoint models/synthetic-benchmark.pt]
+    python benchmarks/science/registration_ceiling.py [--kitti ../shared/data/kitti] [--checkpoint models/synthetic-benchmark.pt]
 
 Mean per-pair translation (m) / rotation (deg) errors, also without sequence 08 (its ground truth
 has a vertical drift the scans do not show; docs/evaluation.md). Last line: one JSON object.
@@ -20,12 +20,14 @@ has a vertical drift the scans do not show; docs/evaluation.md). Last line: one 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 SEQS = ["01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
 
@@ -61,7 +63,7 @@ def summary(errs: list[tuple[str, float, float]]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kitti", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti"))
+    ap.add_argument("--kitti", default=str(Path(__file__).resolve().parents[3] / "shared" / "data" / "kitti"))
     ap.add_argument("--checkpoint", default="")
     ap.add_argument("--iterations", default="2,5,10,30")
     args = ap.parse_args()
@@ -118,7 +120,7 @@ def main() -> None:
         print(f"{'net (constant velocity)':40s} {r['t_m']:.3f} m {r['r_deg']:.3f} deg | without 08 {r['t_m_no08']:.3f} m "
               f"{r['r_deg_no08']:.3f} deg", file=sys.stderr)
         out.update({f"net_{k}": v for k, v in r.items()})
-    print(json.dumps(out))
+    harness.report(out)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """AIS scoring throughput: pairs/s with 1 and 2 scoring actors (Ray Data actor pool), the ratio,
 and a projection of scoring time for a pool of 1e6 sequences on N nodes.
 
-    python benchmarks/scoring_speed.py [--preset quickstart | --catalog POOL/catalog.parquet] [--repeats 3]
+    python benchmarks/perf/scoring_speed.py [--preset quickstart | --catalog POOL/catalog.parquet] [--repeats 3]
 
 Runs on a local Ray cluster with 2 CPUs. Scores the pool sequences of the preset with a freshly
 initialised net (the cost of scoring does not depend on the weights). The first pass warms the
@@ -11,11 +11,14 @@ preprocessed-scan cache and is not timed. Last stdout line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 
 def main() -> None:
@@ -76,7 +79,7 @@ def main() -> None:
     total_cpu_h = 1e6 * args.pairs_per_sequence * cpu_s_per_pair / 3600
     for nodes, cores in ((1, 16), (10, 16), (100, 16)):
         out[f"proj_1e6_seq_{nodes}x{cores}cpu_h"] = round(total_cpu_h / (nodes * cores), 2)
-    print(json.dumps(out))
+    harness.report(out)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """ITSS feature extraction speed: sequences/s and scans/s with 1 and 2 Ray Data workers.
 
-    python benchmarks/features_speed.py [--kitti ../shared/data/kitti] [--sequences 00 01 ...] [--repeat 1]
+    python benchmarks/perf/features_speed.py [--kitti ../shared/data/kitti] [--sequences 00 01 ...] [--repeat 1]
 
 Runs the Ray Data feature job (``pipeline.features.compute_features``: trajectory features from
 all ground-truth poses + s_o from the scans, streamed) over a catalog of the real KITTI slice
@@ -15,8 +15,8 @@ Last stdout line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -28,6 +28,9 @@ from activelo_dist.data.catalog import build_catalog  # noqa: E402
 from activelo_dist.data.features_io import FeatureParams  # noqa: E402
 from activelo_dist.pipeline.features import compute_features  # noqa: E402
 
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
 
 def scans_read(table: pa.Table) -> int:
     # stride-1 chain of n pairs reads n + 1 scans (one kept from the previous pair)
@@ -36,7 +39,7 @@ def scans_read(table: pa.Table) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--kitti", default=str(Path(__file__).resolve().parents[2] / "shared/data/kitti"))
+    ap.add_argument("--kitti", default=str(Path(__file__).resolve().parents[3] / "shared/data/kitti"))
     ap.add_argument("--sequences", nargs="*", default=None)
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
@@ -85,7 +88,7 @@ def main() -> None:
         "speedup_2_over_1": round(results[1] / results[2], 3),
         "cpu_count": os.cpu_count(),
     }
-    print(json.dumps(summary))
+    harness.report(summary)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ catalogs it and runs the job with 1 and then 2 concurrent tasks (one CPU each), 
 each time (after an unreported warm-up run). Reports frames/s per actor (frames over the summed task time) and the wall-clock
 speed-up of 2 actors over 1.
 
-    OMP_NUM_THREADS=1 python benchmarks/trajectory_speed.py [--copies 2]
+    OMP_NUM_THREADS=1 python benchmarks/perf/trajectory_speed.py [--copies 2]
 
 Last line: one JSON object.
 """
@@ -15,13 +15,15 @@ Last line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def main() -> None:
@@ -57,7 +59,7 @@ def main() -> None:
         out["speedup_2_over_1"] = round(out["actors1_wall_s"] / out["actors2_wall_s"], 2)
         print(f"{out['frames']} frames: 1 actor {out['actors1_wall_s']} s, 2 actors {out['actors2_wall_s']} s "
               f"(x{out['speedup_2_over_1']}); {out['actors1_frames_per_s_per_actor']} frames/s per actor")
-        print(json.dumps(out))
+        harness.report(out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -9,7 +9,7 @@ output folder and reports the median scans/s. The parse and the .bin write are t
 task per source adds no per-scan cost, so a cluster imports ``n_cores x`` this rate over many
 sources.
 
-    OMP_NUM_THREADS=1 python benchmarks/import_speed.py [--scans 60] [--repeats 3]
+    OMP_NUM_THREADS=1 python benchmarks/perf/import_speed.py [--scans 60] [--repeats 3]
 
 Last line: one JSON object.
 """
@@ -17,7 +17,6 @@ Last line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import sys
@@ -27,7 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
 
 
@@ -80,7 +82,7 @@ def main() -> None:
             out[f"{name}_mpoints_per_s_per_core"] = round(statistics.median(rates) * points / 1e6, 2)
         print(f"ROS 2 MCAP: {out['ros2_mcap_scans_per_s_per_core']} scans/s; PCD: {out['pcd_binary_scans_per_s_per_core']} "
               f"scans/s (one core, {out['points_per_scan']} points a scan)")
-        print(json.dumps(out))
+        harness.report(out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

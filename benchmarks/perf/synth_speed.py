@@ -1,6 +1,6 @@
 """Synthetic LiDAR speed: scans and rays per second per core (open3d raycasting on 1 thread).
 
-    python benchmarks/synth_speed.py [--frames 40] [--threads 1]
+    python benchmarks/perf/synth_speed.py [--frames 40] [--threads 1]
 
 Measures, for the default HDL-64E-like sensor and the benchmark preset's 32-beam sensor:
 * raw open3d ``cast_rays`` throughput on the static scene (the limit to approach),
@@ -16,7 +16,6 @@ The last line of stdout is one JSON object with the figures.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -28,7 +27,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from activelo_dist.data.synth import (  # noqa: E402
     SceneSpec,
@@ -40,6 +39,9 @@ from activelo_dist.data.synth import (  # noqa: E402
     generate_sequence,
 )
 from activelo_dist.data.synth.presets import BENCH32, HDL64  # noqa: E402
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 
 def spec_for(sensor, n_frames: int, rate: float) -> SequenceSpec:
@@ -140,7 +142,7 @@ def main() -> None:
         "dynamic_layer_ms": round(dyn["dynamic_layer_ms"], 2),
         "rebuild_full_scene_ms": round(dyn["rebuild_full_scene_ms"], 2),
     }
-    print(json.dumps(figures))
+    harness.report(figures)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ hence SRL and the augmentations, are the same in both. Per variant it reports:
   |top-h(ActiveLO) ∖ top-h(PIL)|, with ActiveLO = Eq. 17 as the loop computes it
   (``pipeline/strategies.eq17``).
 
-    python benchmarks/ais_terms.py --catalog POOL/catalog.parquet --checkpoint models/synthetic-benchmark.pt \
+    python benchmarks/science/ais_terms.py --catalog POOL/catalog.parquet --checkpoint models/synthetic-benchmark.pt \
         [--config configs/benchmark.yaml] [--max-pairs 8]
 
 Last line: one JSON object.
@@ -22,12 +22,15 @@ Last line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 
 def spearman(a, b) -> float:
@@ -109,7 +112,7 @@ def main() -> None:
             out[f"top{h}_activelo_not_in_pil"] = len(a - tp)
         out["top5_activelo"] = sorted(top_h(ids, comb, 5))
         res[v] = out
-    print(json.dumps(res))
+    harness.report(res)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ reports:
 - the predicted per-frame translation against the ~1.34 m/frame straight drive measured by
   point-to-plane ICP on the same scans with the labelled snow removed (computed here too).
 
-    python benchmarks/wads_snow.py --checkpoint models/synthetic-benchmark.pt [--wads ../shared/data/wads]
+    python benchmarks/science/wads_snow.py --checkpoint models/synthetic-benchmark.pt [--wads ../shared/data/wads]
 
 Last line: one JSON object of the figures.
 """
@@ -19,11 +19,13 @@ Last line: one JSON object of the figures.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 SNOW = 110
 
@@ -60,7 +62,7 @@ def icp_motion(src: np.ndarray, tgt: np.ndarray, iters: int = 30) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--wads", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "wads"))
+    ap.add_argument("--wads", default=str(Path(__file__).resolve().parents[3] / "shared" / "data" / "wads"))
     args = ap.parse_args()
     wads = Path(args.wads)
     if not (wads / "sequences" / "36" / "velodyne").is_dir():
@@ -132,7 +134,7 @@ def main() -> None:
         "icp_no_snow_t_per_frame_m": float(np.mean(t_icp)),
         "net_minus_icp_t_mean_abs_m": float(np.mean(np.abs(np.array(t_net) - np.array(t_icp)))),
     }
-    print(json.dumps(res))
+    harness.report(res)
 
 
 if __name__ == "__main__":

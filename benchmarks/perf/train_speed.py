@@ -13,7 +13,7 @@ first epoch excluded: it reads the scan cache and builds the pyramid graphs once
 
 Usage::
 
-    python benchmarks/train_speed.py [--epochs 4] [--sequences 4] [--frames 41] [--catalog FILE --ids a,b]
+    python benchmarks/perf/train_speed.py [--epochs 4] [--sequences 4] [--frames 41] [--catalog FILE --ids a,b]
         [--set model.refine_steps=1 ...]
 
 The last stdout line is one JSON object.
@@ -22,7 +22,6 @@ The last stdout line is one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -30,6 +29,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 
 def _scene(seed: int, n: int = 30000, extent: float = 40.0) -> np.ndarray:
@@ -222,7 +224,7 @@ def main() -> None:
     out["loadavg_1min"] = [load0, os.getloadavg()[0]]
     for k in ("plain_1thread", "plain_2threads", "ray_1worker", "ray_2workers"):
         print(f"{k:16s} {out[k]['pairs_per_s']:7.1f} pairs/s", file=sys.stderr)
-    print(json.dumps(out))
+    harness.report(out)
 
 
 if __name__ == "__main__":

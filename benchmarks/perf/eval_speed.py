@@ -1,7 +1,7 @@
 """Evaluation inference: a net's sequences one at a time against in lockstep (pair k of every
 sequence in one forward batch), on the same scans, with the check that the poses are equal.
 
-    python benchmarks/eval_speed.py [--kitti ../shared/data/kitti] [--sequences 00,...,10] [--repeats 3]
+    python benchmarks/perf/eval_speed.py [--kitti ../shared/data/kitti] [--sequences 00,...,10] [--repeats 3]
 
 The net is freshly initialised with the default model config (the cost per pair does not depend on
 the weights, only on how many dense iterations run before the stopping test). Scans are
@@ -13,16 +13,19 @@ Last stdout line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--kitti", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti")
+    ap.add_argument("--kitti", type=Path, default=Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti")
     ap.add_argument("--sequences", default=",".join(f"{i:02d}" for i in range(11)))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="config override (repeatable)")
@@ -64,7 +67,7 @@ def main() -> None:
            "lockstep_speedup_x": a / b, "poses_equal": bool(equal)}
     print(f"{pairs} pairs of {len(seqs)} sequences: one at a time {1e3 * a / pairs:.1f} ms/pair, "
           f"lockstep {1e3 * b / pairs:.1f} ms/pair ({a / b:.2f}x), poses equal: {equal}")
-    print(json.dumps(out))
+    harness.report(out)
 
 
 if __name__ == "__main__":

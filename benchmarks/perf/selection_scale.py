@@ -1,6 +1,6 @@
 """ITSS selection time vs pool size: exact reduction vs the plain MILP (one binary per sequence).
 
-    python benchmarks/selection_scale.py [--sizes 1000 10000 100000 1000000] [--u 6] [--n-intervals 2]
+    python benchmarks/perf/selection_scale.py [--sizes 1000 10000 100000 1000000] [--u 6] [--n-intervals 2]
                                          [--plain-limit 120] [--plain-max 100000] [--ray]
 
 A synthetic features table (the five Eq. 8-9 terms, s_o, v̄; distributions shaped like the
@@ -18,8 +18,8 @@ Last stdout line: one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,6 +32,9 @@ import pyarrow.parquet as pq  # noqa: E402
 
 from activelo_dist.core.selection import equal_count_intervals, select_exact, select_plain_milp  # noqa: E402
 from activelo_dist.core.trajectory import diversity_scores, pool_term_stats, raw_terms  # noqa: E402
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 COLS = ["row_index", "s_o", "v_mean", "theta_std", "l_std", "v_std", "turn_speed_sum", "length_m"]
 
@@ -164,7 +167,7 @@ def main() -> None:
         "exact_1e6_seconds": next((round(r["exact_s"], 4) for r in rows if r["pool"] == 1_000_000), None),
         "ray_seconds_by_pool": {str(r["pool"]): round(r["ray_s"], 3) for r in rows if "ray_s" in r} or None,
     }
-    print(json.dumps(summary))
+    harness.report(summary)
 
 
 if __name__ == "__main__":

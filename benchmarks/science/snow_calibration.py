@@ -7,7 +7,7 @@ snow, duplicates kept as distributed) and prints a side-by-side table of the sta
 falling-snow share per scene type. Intensities are compared on the sensor's count scale
 (generator reflectance x 100, WADS counts as stored; calibration.py).
 
-    python benchmarks/snow_calibration.py [--rate 5.0] [--seeds 1 2] [--plot docs/synth/snow_range_wads_vs_synth.png]
+    python benchmarks/science/snow_calibration.py [--rate 5.0] [--seeds 1 2] [--plot docs/synth/snow_range_wads_vs_synth.png]
 
 Last line: one JSON object of the figures. Runs in ~30 s on two shared CPU cores.
 """
@@ -15,7 +15,6 @@ Last line: one JSON object of the figures. Runs in ~30 s on two shared CPU cores
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -35,7 +34,10 @@ from activelo_dist.data.synth.calibration import (
     synthetic_snow_scans,
 )
 
-DEFAULT_WADS = Path(__file__).resolve().parents[2] / "shared" / "data" / "wads"
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
+DEFAULT_WADS = Path(__file__).resolve().parents[3] / "shared" / "data" / "wads"
 
 
 def bin_label(name: str) -> str:
@@ -122,7 +124,7 @@ def main() -> None:
     res["synth_intensity_zero_pct"] = round(synth["snow_intensity_zero_pct"], 2)
     res.update({f"synth_share_{s}_pct": round(v, 2) for s, v in per_scene.items()})
     res["seconds"] = round(elapsed, 1)
-    print(json.dumps(res))
+    harness.report(res)
 
 
 if __name__ == "__main__":

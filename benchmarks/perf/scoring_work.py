@@ -1,23 +1,22 @@
 """The AIS scoring work per sequence in one process, as one scoring actor does it: cold cache
 (the scans read and preprocessed, the cache written) and warm cache (read back), on the tiny
-sequences of ``pool_scale.py``. No Ray: CPU seconds of this process (torch on one thread), so
+sequences of ``pool_scale.py`` (``data/synth/replicated.py``). No Ray: CPU seconds of this process (torch on one thread), so
 the figure is the work itself even when other jobs share the cores.
 
-    python benchmarks/scoring_work.py --work /tmp/scoring_work
+    python benchmarks/perf/scoring_work.py --work /tmp/scoring_work
 
 The settings are the 10^5 scoring benchmark's (``ais.max_pairs_per_sequence=1``,
 ``ais.n_augmentations=2``, ``preprocessing.n_points=256``, ``ais.batch_size=64``, an untrained
 net) unless ``--set`` overrides them. ``--batches`` batches of ``ais.batch_size`` sequences are
 scored cold, then each twice warm; the medians over batches are printed. To compare two
 versions side by side, run the script alternately against each checkout (``PYTHONPATH=<other
-checkout> python benchmarks/scoring_work.py ...``; the JSON names the package it imported).
+checkout> python benchmarks/perf/scoring_work.py ...``; the JSON names the package it imported).
 The last stdout line is one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
@@ -27,7 +26,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import pool_scale  # noqa: E402  (the pool, the config and the checkpoint of the scale benchmark)
+import pool_scale  # noqa: E402  (the config and the checkpoint of the scale benchmark)
+
+from activelo_dist.data.synth.replicated import make_pool  # noqa: E402
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 DEFAULTS = ["ais.max_pairs_per_sequence=1", "ais.n_augmentations=2", "preprocessing.n_points=256", "ais.batch_size=64"]
 
@@ -49,7 +53,7 @@ def main(argv: list[str] | None = None) -> dict:
     per_batch = int(cfg.ais.batch_size)
     n = per_batch * args.batches + 2
     if not (work / "pool").exists():
-        pool_scale.make_pool(work / "pool", max(n, 300))
+        make_pool(work / "pool", max(n, 300))
     if not cfg.catalog_path().exists():
         subprocess.run([sys.executable, "-m", "activelo_dist", "data", "catalog", str(work / "pool"),
                         "--out", str(cfg.catalog_path())], check=True, stdout=subprocess.DEVNULL)
@@ -83,7 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
         "warm_ms_per_seq_min": round(float(min(warm)), 2),
         "cache_kb_per_seq": round(entry_kb, 1),
     }
-    print(json.dumps(out))
+    harness.report(out)
     return out
 
 

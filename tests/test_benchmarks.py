@@ -1,0 +1,54 @@
+"""benchmarks/ as a set: every script indexed in benchmarks/README.md and ending with the shared
+harness's JSON line, and no test importing a benchmark script."""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+BENCH = REPO / "benchmarks"
+SCRIPTS = sorted([*(BENCH / "perf").glob("*.py"), *(BENCH / "science").glob("*.py")])
+NOT_YET_ON_THE_HARNESS = {"odometry.py"}  # benchmarks/odometry.py: to move into perf/ with the harness
+
+
+def test_every_benchmark_script_is_indexed_and_reports_through_the_harness():
+    index = (BENCH / "README.md").read_text()
+    assert len(SCRIPTS) >= 15
+    for path in SCRIPTS:
+        rel = path.relative_to(BENCH).as_posix()
+        assert f"`{rel}`" in index, f"{rel} is not in benchmarks/README.md"
+        src = path.read_text()
+        assert "harness.report(" in src and "import harness" in src, f"{rel} does not end with harness.report"
+    for path in BENCH.glob("*.py"):  # scripts still at the top level are indexed too
+        if path.name != "harness.py":
+            assert f"`{path.name}`" in index and path.name in NOT_YET_ON_THE_HARNESS, path.name
+
+
+def test_no_test_imports_a_benchmark_script():
+    for path in sorted((REPO / "tests").glob("*.py")):
+        tree = ast.parse(path.read_text(), str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                assert not (node.module or "").startswith("benchmarks"), f"{path.name}:{node.lineno}"
+            elif isinstance(node, ast.Import):
+                assert not any(a.name.startswith("benchmarks") for a in node.names), f"{path.name}:{node.lineno}"
+
+
+def test_a_benchmark_prints_its_figures_and_the_run_stamp_last():
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "benchmarks/perf/selection_scale.py", "--sizes", "1000", "--plain-max",
+                           "1000"], capture_output=True, text=True, timeout=300, cwd=REPO, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    res = json.loads(done.stdout.strip().splitlines()[-1])
+    assert res["same_objective_where_both_optimal"] is True  # the script's own figures
+    run = res["run"]
+    assert run["wall_s"] > 0 and run["cpu_s"] > 0 and run["peak_rss_mb"] > 50  # numpy + cvxpy alone exceed 50 MB
+    assert run["package"] == str(REPO / "activelo_dist")
+    head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, cwd=REPO).stdout
+    assert head.strip() in run["commit"]  # the checkout's commit ("unknown" only without git)
+    assert run["machine"]["cpus"] == os.cpu_count() and run["argv"][0].endswith("selection_scale.py")

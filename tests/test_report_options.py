@@ -5,8 +5,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,14 +13,7 @@ from typer.testing import CliRunner
 
 from activelo_dist.cli import app
 from activelo_dist.data.catalog import read_catalog
-from tests.helpers import one_error_line
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def cli(*args: str, timeout: int = 120):
-    return subprocess.run([sys.executable, "-m", "activelo_dist", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
+from activelo_dist.errors import ConfigError, DataError
 
 
 def test_inspect_stats_gives_per_group_figures_of_the_catalog(tiny_pool):
@@ -63,10 +54,13 @@ def test_synth_only_generates_the_named_sequences_as_the_whole_preset_does(tiny_
 
 
 def test_synth_only_names_a_name_that_is_neither_split_nor_sequence(tmp_path):
-    line = one_error_line(cli("data", "synth", "--preset", "tiny", "--out", str(tmp_path / "p"), "--no-ray",
-                              "--only", "test", "--only", "nosuch"))
-    assert "--only nosuch" in line and "pool, test, val" in line and "tiny" in line
-    assert not (tmp_path / "p" / "catalog.parquet").exists()
+    res = CliRunner().invoke(app, ["data", "synth", "--preset", "tiny", "--out", str(tmp_path / "p"), "--no-ray",
+                                   "--only", "test", "--only", "nosuch"])
+    # the known error `activelo` prints as one line and exit 1 (cli.main; tests/test_hardening.py)
+    assert res.exit_code != 0 and isinstance(res.exception, ConfigError), res.output
+    line = str(res.exception)
+    assert "--only nosuch" in line and "pool, test, val" in line and "tiny" in line and "test_dyn0" in line
+    assert not (tmp_path / "p" / "catalog.parquet").exists() and not (tmp_path / "p" / "sequences").exists()
 
 
 def _evaluation(method: str, t_rel: dict[str, float], catalog: Path, segments: dict[str, int]) -> dict:
@@ -123,6 +117,23 @@ def test_compare_by_scene_refuses_a_catalog_without_scenes(tmp_path, tiny_pool):
     pq.write_table(table.drop_columns(["scene"]), plain)
     r = _evaluation("m", {"test_s1_0": 2.0}, tiny_pool, {"test_s1_0": 1})
     (tmp_path / "m.json").write_text(json.dumps(r))
-    line = one_error_line(cli("compare", "--by-scene", "--results", str(tmp_path / "m.json"), "--catalog", str(plain),
-                              "--out", str(tmp_path / "cmp")))
-    assert str(plain) in line and "scene" in line
+    res = CliRunner().invoke(app, ["compare", "--by-scene", "--results", str(tmp_path / "m.json"), "--catalog",
+                                   str(plain), "--out", str(tmp_path / "cmp")])
+    assert res.exit_code != 0 and isinstance(res.exception, DataError), res.output
+    assert str(plain) in str(res.exception) and "scene" in str(res.exception)
+    assert not (tmp_path / "cmp" / "by_scene.md").exists()
+
+
+def test_compare_by_scene_defaults_to_the_baselines_and_each_runs_last_evaluation(tmp_path):
+    from activelo_dist.pipeline.by_scene import default_inputs
+
+    runs, base = tmp_path / "exp", tmp_path / "exp" / "baselines"
+    for d in (runs / "activelo-s0" / "eval_round00", runs / "activelo-s0" / "eval_round02", runs / "notarun", base):
+        d.mkdir(parents=True)
+    (runs / "activelo-s0" / "state.json").write_text("{}")
+    for d in (runs / "activelo-s0" / "eval_round00", runs / "activelo-s0" / "eval_round02"):
+        (d / "evaluation.json").write_text(json.dumps({"method": "ckpt", "groups": {}, "avg": {}, "sequences": {}}))
+    (base / "kiss-icp.json").write_text(json.dumps({"method": "kiss-icp", "groups": {}, "avg": {}, "sequences": {}}))
+    (base / "by_scene.json").write_text(json.dumps({"written_by": "activelo compare"}))  # not an evaluation
+    assert default_inputs(runs, base) == [(base / "kiss-icp.json", None),
+                                          (runs / "activelo-s0" / "eval_round02" / "evaluation.json", "activelo-s0")]

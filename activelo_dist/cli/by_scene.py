@@ -17,7 +17,8 @@ def by_scene_command(out: Path, results: list[Path], catalog: Path | None, runs_
     from activelo_dist.pipeline.by_scene import by_scene, catalog_of, default_inputs, read_result, scene_table
 
     claim_folder(out, "activelo compare", force=force, files=BY_SCENE_FILES, accept=["activelo run"])
-    inputs = [(p, None) for p in results] if results else default_inputs(runs_dir, baselines_dir)
+    inputs: list[tuple[Path, str | None]] = [(p, None) for p in results] if results else \
+        default_inputs(runs_dir, baselines_dir)
     if not inputs:
         raise DataError(f"compare --by-scene: no evaluation JSONs in {baselines_dir} or the run folders of "
                         f"{runs_dir}; pass --results FILE")

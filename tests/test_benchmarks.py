@@ -39,16 +39,29 @@ def test_no_test_imports_a_benchmark_script():
                 assert not any(a.name.startswith("benchmarks") for a in node.names), f"{path.name}:{node.lineno}"
 
 
-def test_a_benchmark_prints_its_figures_and_the_run_stamp_last():
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, "benchmarks/perf/selection_scale.py", "--sizes", "1000", "--plain-max",
-                           "1000"], capture_output=True, text=True, timeout=300, cwd=REPO, env=env)
+def test_the_harness_prints_the_figures_and_the_run_stamp_last(tmp_path):
+    """A script the way benchmarks/ writes them (harness appended to sys.path, report at the end),
+    in its own process: its figures and the stamp are the last stdout line."""
+    script = tmp_path / "bench.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.append({str(BENCH)!r})\n"
+        "import harness\n"
+        "print('a readable line first')\n"
+        "total = sum(i * i for i in range(2_000_000))  # some CPU to measure\n"
+        "blob = bytearray(64 * 2**20)  # 64 MB resident\n"
+        "harness.report({'sum': total, 'blob_mb': len(blob) // 2**20})\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run([sys.executable, str(script), "--flag"], capture_output=True, text=True, timeout=300,
+                          cwd=REPO, env=env)
     assert done.returncode == 0, done.stderr[-2000:]
-    res = json.loads(done.stdout.strip().splitlines()[-1])
-    assert res["same_objective_where_both_optimal"] is True  # the script's own figures
+    lines = done.stdout.strip().splitlines()
+    assert lines[0] == "a readable line first"
+    res = json.loads(lines[-1])
+    assert res["sum"] == sum(i * i for i in range(2_000_000)) and res["blob_mb"] == 64
     run = res["run"]
-    assert run["wall_s"] > 0 and run["cpu_s"] > 0 and run["peak_rss_mb"] > 50  # numpy + cvxpy alone exceed 50 MB
-    assert run["package"] == str(REPO / "activelo_dist")
+    assert run["wall_s"] > 0 and run["cpu_s"] > 0 and run["peak_rss_mb"] >= 64
+    assert run["package"] == str(REPO / "activelo_dist")  # the checkout PYTHONPATH names
     head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, cwd=REPO).stdout
     assert head.strip() in run["commit"]  # the checkout's commit ("unknown" only without git)
-    assert run["machine"]["cpus"] == os.cpu_count() and run["argv"][0].endswith("selection_scale.py")
+    assert run["machine"]["cpus"] == os.cpu_count() and run["argv"] == [str(script), "--flag"]

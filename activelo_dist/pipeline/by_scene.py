@@ -86,12 +86,12 @@ def by_scene(results: list[dict], scenes: dict[str, dict]) -> tuple[str, dict]:
               "|---|---|---|---|" + "---|" * len(results)]
     best_by_group: dict[str, list[float]] = {}
     for sid, s0 in results[0]["sequences"].items():
-        vals = [r["sequences"].get(sid, {}).get("t_rel") for r in results]
-        vals = [np.nan if v is None else float(v) for v in vals]
-        cells_txt = [_num(v) for v in vals]
-        if np.isfinite(vals).any():
-            best = int(np.nanargmin(vals))
-            best_by_group.setdefault(str(s0.get("group", "")), []).append(vals[best])
+        raw = [r["sequences"].get(sid, {}).get("t_rel") for r in results]
+        tvals: list[float] = [np.nan if v is None else float(v) for v in raw]
+        cells_txt = [_num(v) for v in tvals]
+        if np.isfinite(tvals).any():
+            best = int(np.nanargmin(tvals))
+            best_by_group.setdefault(str(s0.get("group", "")), []).append(tvals[best])
             cells_txt[best] = f"**{cells_txt[best]}**"
         sc = scenes[sid]
         lines.append(f"| {sid} | {s0.get('group', '')} | {sc['scene']} | {sc['snow_rate']:.2f} | "

@@ -75,7 +75,8 @@ def make_pool(root: Path, n: int, n_scans: int = 3, n_points: int = 2000, seed: 
     for i in range(n):
         sid = f"p{i:07d}"
         b = bases[i % N_BASE]
-        place = _yaw_pose(*rng.uniform(-1000, 1000, 2), rng.uniform(-np.pi, np.pi))
+        x, y = rng.uniform(-1000, 1000, 2)  # same draws, in the same order, as before
+        place = _yaw_pose(float(x), float(y), float(rng.uniform(-np.pi, np.pi)))
         noise = np.tile(np.eye(4), (n_scans, 1, 1))
         noise[:, :3, 3] = rng.normal(0, 0.03, (n_scans, 3))  # 3 cm per frame: own s_o and speed
         write_sequence_meta(root, sid, place @ b["T_world_lidar"] @ noise)

@@ -13,7 +13,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 BENCH = REPO / "benchmarks"
 SCRIPTS = sorted([*(BENCH / "perf").glob("*.py"), *(BENCH / "science").glob("*.py")])
-NOT_YET_ON_THE_HARNESS = {"odometry.py"}  # benchmarks/odometry.py: to move into perf/ with the harness
+NOT_YET_ON_THE_HARNESS: set[str] = set()  # scripts still at the top level of benchmarks/
 
 
 def test_every_benchmark_script_is_indexed_and_reports_through_the_harness():

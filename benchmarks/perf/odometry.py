@@ -1,10 +1,10 @@
 """Odometry drift and speed on a catalog: KISS-ICP, plain ICP against the local map, the net frame to
 frame and the net against the local map, on the same scans (one thread).
 
-    python benchmarks/odometry.py --checkpoint models/synthetic-benchmark.pt --catalog POOL/catalog.parquet \
+    python benchmarks/perf/odometry.py --checkpoint models/synthetic-benchmark.pt --catalog POOL/catalog.parquet \
         [--split test] [--sequences test_s1_0 ...] [--methods kiss-icp icp-map net-f2f net-map] \
         [--max-scans 0] [--jsonl rows.jsonl] [--clock wall|cpu] [--set model.local_map.max_points_per_voxel=10 ...]
-    python benchmarks/odometry.py --catalog POOL/catalog.parquet --summarize a.jsonl b.jsonl   # pool split runs
+    python benchmarks/perf/odometry.py --catalog POOL/catalog.parquet --summarize a.jsonl b.jsonl   # pool split runs
 
 Methods: ``kiss-icp`` (data/baselines.py, the evaluation config's parameters), ``icp-map`` (the project's
 point-to-plane solver against the local map, no learned weight, model/local_map.py), ``net-f2f`` (the net,
@@ -37,6 +37,9 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
@@ -46,7 +49,7 @@ CLASSICAL_MAP = "icp-map"
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default=str(Path(__file__).resolve().parents[1] / "models" / "synthetic-benchmark.pt"))
+    ap.add_argument("--checkpoint", default=str(Path(__file__).resolve().parents[2] / "models" / "synthetic-benchmark.pt"))
     ap.add_argument("--catalog", required=True)
     ap.add_argument("--split", default="test")
     ap.add_argument("--sequences", nargs="*", default=None)
@@ -60,7 +63,7 @@ def main() -> None:
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override (model.local_map.*)")
     args = ap.parse_args()
     if args.summarize:
-        print(json.dumps(summarize_rows(args.summarize, args.catalog), default=float))
+        harness.report(summarize_rows(args.summarize, args.catalog))
         return
 
     import torch
@@ -195,7 +198,7 @@ def main() -> None:
                 div[s] = {"net_map": st[s]["net-map"], "best_classical": best}
         out["net_map_divergences"] = div
         out["classical_methods_compared"] = classical
-    print(json.dumps(out, default=float))
+    harness.report(out)
 
 
 def summarize_rows(paths: list[str], catalog: str) -> dict:

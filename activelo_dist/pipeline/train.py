@@ -226,7 +226,7 @@ def train_loop_per_worker(raw_config: dict) -> None:
                 columns["root"][idx], columns["sequence_id"][idx], columns["frame_src"][idx], columns["frame_tgt"][idx],
                 list(columns["T_gt"][idx]), device,
             )
-            tc = time.perf_counter()
+            t_step = time.perf_counter()
             try:
                 stats.append(train_step(model, optimizer, batch, lp, aug, aug_rng))
             except Exception as exc:
@@ -234,7 +234,7 @@ def train_loop_per_worker(raw_config: dict) -> None:
                     raise
                 stats.append({"loss": float("nan")})  # the weights (or what they compute) are no longer finite
                 diverged = True
-            t_compute += time.perf_counter() - tc
+            t_compute += time.perf_counter() - t_step
             sizes.append(len(idx))
             # the weights are the same on every rank (DDP averages the gradients); a NaN loss makes them NaN
             diverged = diverged or not _weights_finite(model) or not math.isfinite(float(stats[-1].get("loss", 0.0)))

@@ -315,7 +315,7 @@ class AISConfig(Section):
     pil_floor: float = Field(1e-3, ge=0)
     # SRL residuals are truncated here (m): a point without counterpart costs this much.
     srl_max_residual_m: float = Field(0.5, gt=0)
-    aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 16 (Sigma scale)
+    aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 15 (Sigma scale)
     # PIL per pair relative to the augmentations' own variance (so it does not just measure speed;
     # core/ais.normalised_inconsistency), or "none" for Eq. 16's raw variances.
     pil_normalise: Literal["augmentation", "none"] = "augmentation"

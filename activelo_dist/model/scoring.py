@@ -31,7 +31,7 @@ Predictor = Callable[..., np.ndarray]
 
 @dataclass(frozen=True)
 class ScoreParams:
-    aug_scale: float = 0.5  # α of Eq. 16, in (0, 1)
+    aug_scale: float = 0.5  # α of Eq. 15, in (0, 1)
     n_augmentations: int = 4  # c
     seed: int = 0
     round_idx: int = 0

@@ -205,9 +205,15 @@ class LossParams(Section):
     optional supervised pose term."""
 
     supervised_weight: float = Field(0.0, ge=0)
-    huber_delta_m: float = Field(0.1, gt=0)
+    huber_delta_m: float = Field(0.05, gt=0)
     max_corr_dist_m: float = Field(2.0, gt=0)
     level_decay: float = Field(0.5, gt=0)
+    # Each residual weighted by its target point's planarity (a ring, a lone echo or a snowflake
+    # defines no plane), and the residuals taken at this many points of the whole source scan
+    # (evenly strided; 0 = the net's own sample). With both, the loss's minimum sits 4x closer to
+    # the true pose (docs/model.md "Training loss"), so that training longer stops making it worse.
+    planarity_weighted: bool = True
+    loss_source_points: int = Field(2048, ge=0)
 
 
 class TrainConfig(LossParams):

@@ -43,6 +43,8 @@ def augment_source(batch: dict, rng: np.random.Generator, yaw_deg: float, transl
     out = dict(batch)
     out["src_xyz"] = batch["src_xyz"] @ R.transpose(1, 2) + A[:, None, :3, 3].float()
     out["src_normals"] = batch["src_normals"] @ R.transpose(1, 2)
+    if batch.get("src_loss_xyz") is not None:  # the loss's points of the same scan move with it
+        out["src_loss_xyz"] = batch["src_loss_xyz"] @ R.transpose(1, 2) + A[:, None, :3, 3].float()
     if batch.get("T_gt") is not None:  # x_i = T x_j = T A^-1 (A x_j)
         out["T_gt"] = batch["T_gt"] @ torch.linalg.inv(A.to(batch["T_gt"]))
     return out

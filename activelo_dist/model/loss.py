@@ -7,8 +7,13 @@ residual
     r = | (T p - q) . n |                                   (paper Eq. 11, per point)
 
 The training loss is a robust (Huber, trimmed beyond ``max_corr_dist_m``) mean of these residuals
-at every pyramid level, each level's cumulative pose applied to that level's source points,
-weighted coarse-to-fine (finest 1, each coarser level ``level_decay`` times the next finer).
+at every pyramid level, each level's cumulative pose applied to the same points of the whole
+source scan (``loss_source_points``, else that level's own sample), weighted coarse-to-fine
+(finest 1, each coarser level ``level_decay`` times the next finer). Each residual counts with the
+planarity of its target point (``planarity_weighted``): where the target defines no plane (a ring
+of sparse returns, an edge, falling snow) its normal is noise, and unweighted such terms move the
+loss's minimum away from the true pose, far enough (0.013 m / 0.058° on the benchmark pool's clear
+pairs, docs/model.md) that a net trained long enough to reach it gets worse.
 The per-point weights of the net enter only through the solver, never the loss, so they cannot
 collapse to zero to cheat it and need no regulariser.
 
@@ -88,14 +93,15 @@ def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
 
 
-def point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T, trees=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(|residual| [B,N], nearest-neighbour distance [B,N])`` of ``T @ src`` against the target."""
+def point_to_plane_terms(src_xyz, tgt_xyz, tgt_normals, T, trees=None, return_index: bool = False):
+    """``(|residual| [B,N], nearest-neighbour distance [B,N])`` of ``T @ src`` against the target
+    (and the nearest target point's index ``[B,N]`` with ``return_index``)."""
     p = transform(T, src_xyz.float())  # [B, N, 3]
     idx, dist = nearest_neighbours(p.detach(), tgt_xyz.float(), trees)
     q = _gather(tgt_xyz.float(), idx)
     n = _gather(tgt_normals.float(), idx)
     r = ((p - q) * n).sum(-1).abs()  # Eq. 11 per point
-    return r, dist
+    return (r, dist, idx) if return_index else (r, dist)
 
 
 def huber(r: torch.Tensor, delta: float) -> torch.Tensor:
@@ -113,16 +119,22 @@ def pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> tuple[torch.Tensor, torch
     return dt, torch.arccos(c)
 
 
-def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: torch.Tensor | None = None):
+def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: torch.Tensor | None = None,
+                  src_loss_xyz: torch.Tensor | None = None):
     """Total loss (scalar tensor) and detached statistics (floats) for logging.
 
     The residuals are taken against the dense target the net refined against (``out["tgt_dense_xyz"]``,
-    the whole voxel cloud) when it has one, else against ``tgt_xyz``.
+    the whole voxel cloud) when it has one, else against ``tgt_xyz``; at ``src_loss_xyz [B, n, 3]``
+    (points of the whole source scan, ``PairLoader(loss_points=…)``) when given, else at each level's
+    own source points. ``params.planarity_weighted``: each point's term is weighted by the planarity
+    of its nearest target point (``out["tgt_dense_planarity"]``, where the target has one), a weighted
+    mean per pair.
     """
     if out.get("tgt_dense_xyz") is not None:
         tgt_xyz, tgt_normals, trees = out["tgt_dense_xyz"], out["tgt_dense_normals"], out.get("tgt_trees")
+        tgt_plan = out.get("tgt_dense_planarity") if params.planarity_weighted else None
     else:
-        tgt_normals, trees = out["tgt_normals"], None
+        tgt_normals, trees, tgt_plan = out["tgt_normals"], None, None
     if trees is None:
         trees = build_trees(tgt_xyz)
     L = len(out["levels"])
@@ -130,10 +142,15 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
     cap = huber(torch.tensor(params.max_corr_dist_m), params.huber_delta_m)
     stats: dict[str, float] = {}
     for lvl, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"], strict=True)):
-        r, dist = point_to_plane_terms(src_l, tgt_xyz, tgt_normals, T_l, trees)
+        pts = src_l if src_loss_xyz is None else src_loss_xyz
+        r, dist, idx = point_to_plane_terms(pts, tgt_xyz, tgt_normals, T_l, trees, return_index=True)
         # Trimmed Huber: points without a target within max_corr_dist cost a constant.
         h = torch.where(dist <= params.max_corr_dist_m, huber(r, params.huber_delta_m), cap.to(r))
-        lvl_loss = h.mean()
+        if tgt_plan is None:
+            lvl_loss = h.mean()
+        else:  # the nearest target point's planarity (no gradient: it only says how much a term counts)
+            w = torch.gather(tgt_plan.float(), 1, idx).detach()
+            lvl_loss = ((w * h).sum(1) / w.sum(1).clamp_min(1e-6)).mean()
         lam = params.level_decay ** (L - 1 - lvl)
         total = total + lam * lvl_loss
         stats[f"loss_l{lvl}"] = float(lvl_loss.detach())

@@ -574,4 +574,5 @@ class OdometryNet(nn.Module):
             "tgt_dense_xyz": tgt_dense_xyz,
             "tgt_dense_normals": tgt_dense_normals,
             "tgt_trees": tgt_trees,
+            "tgt_dense_planarity": plan_tgt,
         }

@@ -100,6 +100,11 @@ def with_tree(scan: dict) -> dict:
     return scan
 
 
+def strided(a: np.ndarray, n: int) -> np.ndarray:
+    """``n`` rows of ``a`` evenly spaced over it (rows repeat where ``a`` has fewer than ``n``)."""
+    return a[np.linspace(0, len(a) - 1, int(n)).round().astype(np.int64)]
+
+
 def pad_stack(arrays: list[np.ndarray]) -> np.ndarray:
     """Stack ``[M_b, C]`` arrays of different lengths into ``[B, max M, C]``, padding each by repeating
     its own first rows (harmless for nearest-neighbour search: a repeated point is the same point)."""
@@ -125,9 +130,12 @@ def dense_batch(tgt: list[dict], device=None) -> dict:
 class PairLoader:
     """Rows of pairs -> a batch of tensors for the net; an LRU memory cache of prepared scans."""
 
-    def __init__(self, cache: ScanCache, net_params: NetParams, memory_mb: float = 1024):
+    def __init__(self, cache: ScanCache, net_params: NetParams, memory_mb: float = 1024, loss_points: int = 0):
         self.cache = cache
         self.net_params = net_params
+        # > 0: batches carry ``src_loss_xyz [B, loss_points, 3]``, evenly strided points of each
+        # source's whole (dense) scan, for the training loss (LossParams.loss_source_points)
+        self.loss_points = int(loss_points)
         self.memory_bytes = int(memory_mb * 2**20)
         self._mem: OrderedDict = OrderedDict()
         self._bytes = 0
@@ -171,6 +179,8 @@ class PairLoader:
             "tgt_graphs": collate_graphs([x["graphs"] for x in tgt], device),
         }
         out.update(dense_batch(tgt, device))
+        if self.loss_points > 0 and all("dense_xyz" in x for x in src):
+            out["src_loss_xyz"] = torch.from_numpy(np.stack([strided(x["dense_xyz"], self.loss_points) for x in src])).to(device)
         if all("planarity" in x for x in src):
             out["src_planarity"] = torch.from_numpy(np.stack([x["planarity"] for x in src])).to(device)
         if T_gt is not None:

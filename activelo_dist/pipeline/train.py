@@ -85,7 +85,7 @@ def train_step(model, optimizer, batch: dict, lp: LossParams, aug: dict | None =
                 T0 = forward_batch(model, batch)["T"]
             T_init = perturb(T0, rng, aug.get("init_perturb_m", 0.1), aug.get("init_perturb_deg", 0.5))
     out = forward_batch(model, batch, T_init)
-    loss, stats = odometry_loss(out, batch["tgt_xyz"], lp, batch.get("T_gt"))
+    loss, stats = odometry_loss(out, batch["tgt_xyz"], lp, batch.get("T_gt"), batch.get("src_loss_xyz"))
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
@@ -197,7 +197,7 @@ def train_loop_per_worker(raw_config: dict) -> None:
     lp = loss_params(tc)
     aug = augment_params(tc)
     cache = ScanCache(config.cache_root, config.preprocess, config.point_columns)
-    loader = PairLoader(cache, net_params, tc.memory_cache_mb)
+    loader = PairLoader(cache, net_params, tc.memory_cache_mb, lp.loss_source_points)
     shard = ray.train.get_dataset_shard("train")
     bs = int(tc.batch_size)
     target = int(config.target_epoch)

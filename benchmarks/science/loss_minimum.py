@@ -1,0 +1,127 @@
+"""Where does the training loss have its minimum? The distance of the loss's minimiser from the true pose.
+
+A net trained long enough on a loss predicts the pose that minimises it, so the loss's own minimum
+is the ceiling of unsupervised training. For frame pairs of a catalog with ground truth, this
+script starts at the true pose, minimises the finest-level training loss over the pose (Gauss-Newton
+on the loss's own terms: nearest target point, point-to-plane residual, Huber, the correspondence
+gate, the planarity weights; re-linearised until the step is below 1e-7 m / 1e-9 rad) and reports
+how far the minimiser lies from the truth, per domain, for:
+
+- ``loss``: the training loss as configured (``train.planarity_weighted``,
+  ``train.loss_source_points``, ``train.huber_delta_m``, ``train.max_corr_dist_m``);
+- ``unweighted_sample``: the loss before (every term counts alike, at the net's own 512-point
+  sample, Huber 0.1 m), on the same pairs.
+
+    python benchmarks/science/loss_minimum.py --catalog POOL/catalog.parquet --split pool --pairs-per-sequence 2
+
+Preprocessing is the config's (``--set`` overrides it); scans are prepared in memory. Last line: one
+JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` (means) and ``_n``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
+
+def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return x @ T[:3, :3].T + T[:3, 3]
+
+
+def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp: np.ndarray | None,
+             delta: float, gate: float, iters: int = 50) -> np.ndarray:
+    """The pose near ``T`` that minimises the Huber point-to-plane loss of ``src`` against the target."""
+    import torch
+
+    from activelo_dist.model.solver import solve_point_to_plane
+
+    for _ in range(iters):
+        p = _apply(T, src)
+        d, i = tree.query(p)
+        r = np.abs(((p - tq[i]) * tn[i]).sum(1))
+        # IRLS weights of the Huber loss, the gate (a constant beyond it: no gradient) and the planarity
+        w = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-12)) * (d <= gate)
+        if tp is not None:
+            w = w * tp[i]
+        dT = solve_point_to_plane(*(torch.from_numpy(a[None]) for a in (p, tq[i], tn[i], w)))[0].numpy()
+        T = dT @ T
+        if np.linalg.norm(dT[:3, 3]) < 1e-7 and np.abs(dT[:3, :3] - np.eye(3)).max() < 1e-9:
+            break
+    return T
+
+
+def pose_error(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
+    E = np.linalg.inv(G) @ T
+    c = np.clip((np.trace(E[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(np.arccos(c)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--catalog", required=True)
+    ap.add_argument("--split", default=None, help="catalog split to use (default: every sequence)")
+    ap.add_argument("--sequences", nargs="*", default=None)
+    ap.add_argument("--pairs-per-sequence", type=int, default=2)
+    ap.add_argument("--config", default=None)
+    ap.add_argument("--set", action="append", default=[], help="config override KEY=VALUE")
+    args = ap.parse_args()
+
+    from activelo_dist.config import LossParams, NetParams, load_config
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.data.preprocess import ScanCache, preprocess_params
+    from activelo_dist.model.pairs import PairLoader, strided, training_pairs
+
+    cfg = load_config(args.config, overrides=args.set)
+    cat = read_catalog(args.catalog)
+    rows = cat.to_pylist()
+    ids = [r["sequence_id"] for r in rows if (args.split is None or r.get("split") == args.split)
+           and (not args.sequences or r["sequence_id"] in args.sequences)]
+    if not ids:
+        raise SystemExit(f"{args.catalog}: no sequence matches --split {args.split} --sequences {args.sequences}")
+    domain = {r["sequence_id"]: str(r.get("domain") or "all") for r in rows}
+    pairs = [p for p in training_pairs(cat, ids, 1, args.pairs_per_sequence, cfg.data.point_columns)
+             if np.isfinite(np.asarray(p["T_gt"], dtype=float)).all()]
+    if not pairs:
+        raise SystemExit(f"{args.catalog}: the selected sequences have no pair with ground truth")
+    loader = PairLoader(ScanCache(None, preprocess_params(cfg.preprocessing), cfg.data.point_columns),
+                        NetParams(), 4096)
+    lp = LossParams.of(cfg.train)
+    variants = {
+        "loss": (lp.planarity_weighted, lp.loss_source_points, lp.huber_delta_m, lp.max_corr_dist_m),
+        "unweighted_sample": (False, 0, 0.1, lp.max_corr_dist_m),
+    }
+    errs: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
+    for k, pr in enumerate(pairs):
+        s = loader.scan(pr["root"], pr["sequence_id"], pr["frame_src"])
+        t = loader.scan(pr["root"], pr["sequence_id"], pr["frame_tgt"])
+        G = np.asarray(pr["T_gt"], dtype=np.float64).reshape(4, 4)
+        tq, tn = t["dense_xyz"].astype(np.float64), t["dense_normals"].astype(np.float64)
+        for name, (planar, points, delta, gate) in variants.items():
+            src = (strided(s["dense_xyz"], points) if points else s["xyz"]).astype(np.float64)
+            tp = t["dense_planarity"].astype(np.float64) if planar else None
+            Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate)
+            errs[(name, domain[pr["sequence_id"]])].append(pose_error(Tm, G))
+        if (k + 1) % 20 == 0 or k + 1 == len(pairs):
+            print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
+
+    figures: dict[str, float] = {}
+    print(f"{'variant':<20} {'domain':<10} {'pairs':>5} {'dt mean [m]':>12} {'dr mean [deg]':>14} {'dt median':>10} {'dr median':>10}")
+    for (name, dom), e in sorted(errs.items()):
+        a = np.asarray(e)
+        print(f"{name:<20} {dom:<10} {len(a):>5} {a[:, 0].mean():>12.4f} {a[:, 1].mean():>14.4f} "
+              f"{np.median(a[:, 0]):>10.4f} {np.median(a[:, 1]):>10.4f}")
+        figures[f"{name}_{dom}_dt_m"] = round(float(a[:, 0].mean()), 5)
+        figures[f"{name}_{dom}_dr_deg"] = round(float(a[:, 1].mean()), 5)
+        figures[f"{name}_{dom}_n"] = len(a)
+    harness.report(figures)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""The training loss's planarity weights and its points of the whole source scan."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from activelo_dist.config import LossParams
+from activelo_dist.model.augment import augment_source
+from activelo_dist.model.loss import huber, odometry_loss, point_to_plane_terms
+from activelo_dist.model.pairs import strided
+from activelo_dist.model.solver import transform
+
+torch.set_num_threads(1)
+
+
+def _half_planar_target(seed: int = 0, n: int = 2000):
+    """A target whose left half is a plane (planarity 1, normal +z) and whose right half is clutter
+    (random normals, planarity 0); a source of points near both halves, off the plane by 2-6 cm."""
+    rng = np.random.default_rng(seed)
+    tgt = np.c_[rng.uniform(-10, 10, (n, 2)), np.zeros(n)]
+    normals = np.tile([0.0, 0.0, 1.0], (n, 1))
+    right = tgt[:, 0] > 0
+    tgt[right, 2] = rng.uniform(-0.3, 0.3, right.sum())
+    rnd = rng.normal(size=(right.sum(), 3))
+    normals[right] = rnd / np.linalg.norm(rnd, axis=1, keepdims=True)
+    plan = np.where(right, 0.0, 1.0)
+    src = np.c_[rng.uniform(-9, 9, (400, 2)), rng.uniform(0.02, 0.06, 400)]
+    f = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
+    return f(src), f(tgt), f(normals), torch.as_tensor(plan[None], dtype=torch.float32)
+
+
+def _out(src, tgt, normals, plan):
+    T = torch.eye(4, dtype=torch.float64)[None]
+    return {"levels": [T], "src_levels": [src], "weights": [torch.ones(1, src.shape[1])], "T": T,
+            "tgt_dense_xyz": tgt, "tgt_dense_normals": normals, "tgt_trees": None, "tgt_dense_planarity": plan}
+
+
+def test_planarity_weights_count_only_terms_whose_target_point_defines_a_plane():
+    src, tgt, normals, plan = _half_planar_target()
+    lp = LossParams(planarity_weighted=True)
+    loss, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, lp)
+    # by hand: the Huber terms of the source points whose nearest target point is planar
+    r, dist, idx = point_to_plane_terms(src, tgt, normals, torch.eye(4, dtype=torch.float64)[None], return_index=True)
+    keep = plan[0, idx[0]] > 0
+    assert 0 < int(keep.sum()) < src.shape[1]
+    h = huber(r[0], lp.huber_delta_m)
+    expected = float(h[keep].mean())
+    assert abs(float(loss) - expected) < 1e-6
+    # ... and the clutter's terms do count without the weights
+    plain, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, LossParams(planarity_weighted=False))
+    assert abs(float(plain) - float(h.mean())) < 1e-6
+    assert abs(float(plain) - expected) > 1e-3
+
+
+def test_loss_points_replace_each_levels_sample_and_carry_the_gradient():
+    src, tgt, normals, plan = _half_planar_target(seed=1)
+    extra = torch.as_tensor(np.c_[np.random.default_rng(2).uniform(-9, -1, (300, 2)), np.full(300, 0.5)][None],
+                            dtype=torch.float32)
+    T = torch.eye(4, dtype=torch.float64)[None].requires_grad_(True)
+    out = _out(src, tgt, normals, plan)
+    out["levels"] = [T]
+    lp = LossParams(planarity_weighted=True, max_corr_dist_m=2.0)
+    loss, _ = odometry_loss(out, tgt, lp, src_loss_xyz=extra)
+    # every extra point sits 0.5 m above the plane: Huber(0.5) each
+    assert abs(float(loss.detach()) - float(huber(torch.tensor(0.5), lp.huber_delta_m))) < 1e-5
+    loss.backward()
+    assert T.grad is not None and float(T.grad[0, 2, 3]) > 0  # moving the points up costs more
+
+
+def test_the_source_augmentation_moves_the_loss_points_with_the_scan():
+    rng = np.random.default_rng(3)
+    dense = rng.uniform(-20, 20, (5000, 3)).astype(np.float32)
+    sample = dense[:512]
+    T_gt = torch.as_tensor(np.eye(4)[None])
+    T_gt[0, :3, 3] = torch.tensor([1.0, 0.2, 0.0])
+    batch = {"src_xyz": torch.from_numpy(sample[None]), "src_normals": torch.zeros(1, 512, 3),
+             "src_loss_xyz": torch.from_numpy(strided(dense, 2048)[None]), "T_gt": T_gt}
+    aug = augment_source(batch, np.random.default_rng(4), 5.0, 0.3)
+    assert not torch.allclose(aug["src_loss_xyz"], batch["src_loss_xyz"])
+    # the true pose maps both the moved sample and the moved loss points to where they were mapped before
+    for key in ("src_xyz", "src_loss_xyz"):
+        before = transform(batch["T_gt"], batch[key].double())
+        after = transform(aug["T_gt"], aug[key].double())
+        assert torch.allclose(before, after, atol=1e-4), key
+
+
+def test_strided_spans_the_whole_scan_and_repeats_rows_of_a_short_one():
+    a = np.arange(10)[:, None]
+    assert strided(a, 4)[:, 0].tolist() == [0, 3, 6, 9]
+    assert len(strided(a, 25)) == 25 and set(strided(a, 25)[:, 0]) == set(range(10))

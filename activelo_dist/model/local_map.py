@@ -4,9 +4,9 @@ voxel map of the past registered scans (``data.local_map.VoxelMap``), as KISS-IC
 Per scan ``j`` (after the first, which founds the map and the world frame):
 
 1. **Prediction**: constant velocity, ``T_init = T_{j-2, j-1}`` (the last estimated motion).
-2. **Target**: the map. The net's pyramid levels match the scan's sample against the previous
-   scan's sample (``coarse="scan"``, as frame to frame; the previous scan's pyramid is kept from
-   its own turn), or are skipped (``coarse="none"``); its dense refinement then matches the sample
+2. **Target**: the map. The net's pyramid levels are skipped (``coarse="none"``, default) or match
+   the scan's sample against the previous scan's sample (``coarse="scan"``, as frame to frame; the
+   previous scan's pyramid is kept from its own turn); its dense refinement then matches the sample
    against the map: nearest map points (``VoxelMap.nearest``, world frame) moved into the previous
    scan's frame, the learned ``DenseWeight`` times their planarity times the gate (times a
    Geman-McClure kernel with ``robust_kernel`` > 0). ``method="icp"`` skips the net: the project's
@@ -64,9 +64,9 @@ class LocalMapParams:
     icp_tol_m: float = 1e-4
     icp_tol_rad: float = 1e-5
     # the net's pyramid levels before the dense refinement: "scan" (the sample against the previous
-    # scan's sample, as frame to frame) or "none" (the dense refinement against the map starts from
-    # the constant-velocity prediction)
-    coarse: str = "scan"
+    # scan's sample, as frame to frame) or "none" (default: the dense refinement against the map starts
+    # from the constant-velocity prediction)
+    coarse: str = "none"
     dense_iterations: int = 0  # dense refinement iterations against the map (0 = the checkpoint's)
     # Geman-McClure weight on each dense point-to-plane residual r: (c^2 / (c^2 + r^2))^2 with
     # c = robust_kernel x sigma (the adaptive threshold's); 0 = off

@@ -150,9 +150,9 @@ class LocalMapConfig(Section):
     min_motion_m: float = Field(0.1, ge=0)
     gate_min_m: float = Field(0.3, gt=0)  # gate = 3 sigma within [gate_min_m, gate_max_m]
     gate_max_m: float = Field(0.0, ge=0)  # 0 = the checkpoint's dense_max_corr_m
-    # pyramid levels scan to scan before the map ("scan"), or none: the dense refinement against the map
-    # from the prediction (docs/model.md: lower drift on every val group and faster)
-    coarse: Literal["scan", "none"] = "none"
+    # pyramid levels scan to scan before the map: always ("scan"), only for the second scan, which has no
+    # velocity yet ("first"; later the dense refinement against the map from the prediction), or never
+    coarse: Literal["scan", "first", "none"] = "first"
     dense_iterations: int = Field(0, ge=0)  # dense iterations against the map (0 = the checkpoint's)
     robust_kernel: float = Field(0.0, ge=0)  # Geman-McClure scale x sigma on dense residuals (0 = off)
     search: Literal["incremental", "rebuild"] = "incremental"  # the map's k-d trees (data/local_map.py)

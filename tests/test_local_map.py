@@ -226,6 +226,32 @@ def test_plain_icp_on_the_map_registers_the_drive(synthetic_drive):
     assert np.linalg.norm(gt[-1, :3, 3] - T[-1, :3, 3]) < 0.05 * path
 
 
+def test_coarse_first_registers_the_first_fast_pair_that_the_map_alone_misses(kitti_root):
+    """Real KITTI 01 (highway, ~1 m a frame): the second scan has no velocity to predict from, so the
+    dense refinement alone (``coarse="none"``) starts 1 m off with a 1 m gate and comes up short (seen:
+    0.28 m of 1.00 m); ``"first"`` (default) runs the pyramid levels for that scan only."""
+    import torch
+
+    from activelo_dist.data.kitti import KittiSequence
+    from activelo_dist.model.infer import load_checkpoint
+    from activelo_dist.model.local_map import LocalMapParams, predict_sequence_local_map
+
+    torch.set_num_threads(1)
+    assert LocalMapParams().coarse == "first"
+    model, meta = load_checkpoint(SHIPPED)
+    seq = KittiSequence(kitti_root, "01")
+    gt = seq.poses[seq.scan_frames]
+    step_gt = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
+    assert step_gt.min() > 0.9
+
+    def steps(coarse):
+        T = predict_sequence_local_map(model, meta, kitti_root, "01", {"coarse": coarse})
+        return np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+
+    assert np.abs(steps("first") - step_gt).max() < 0.1
+    assert step_gt[0] - steps("none")[0] > 0.3
+
+
 # ---------------------------------------------------------------------------------------------
 # `activelo odometry`
 # ---------------------------------------------------------------------------------------------

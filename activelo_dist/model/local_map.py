@@ -4,9 +4,10 @@ voxel map of the past registered scans (``data.local_map.VoxelMap``), as KISS-IC
 Per scan ``j`` (after the first, which founds the map and the world frame):
 
 1. **Prediction**: constant velocity, ``T_init = T_{j-2, j-1}`` (the last estimated motion).
-2. **Target**: the map. The net's pyramid levels are skipped (``coarse="none"``, default) or match
-   the scan's sample against the previous scan's sample (``coarse="scan"``, as frame to frame; the
-   previous scan's pyramid is kept from its own turn); its dense refinement then matches the sample
+2. **Target**: the map. The net's pyramid levels match the scan's sample against the previous
+   scan's sample (``coarse="scan"``, as frame to frame; the previous scan's pyramid is kept from
+   its own turn), only for the second scan, which has no motion to predict from (``"first"``,
+   default), or never (``"none"``); its dense refinement then matches the sample
    against the map: nearest map points (``VoxelMap.nearest``, world frame) moved into the previous
    scan's frame, the learned ``DenseWeight`` times their planarity times the gate (times a
    Geman-McClure kernel with ``robust_kernel`` > 0). ``method="icp"`` skips the net: the project's
@@ -64,9 +65,10 @@ class LocalMapParams:
     icp_tol_m: float = 1e-4
     icp_tol_rad: float = 1e-5
     # the net's pyramid levels before the dense refinement: "scan" (the sample against the previous
-    # scan's sample, as frame to frame) or "none" (default: the dense refinement against the map starts
-    # from the constant-velocity prediction)
-    coarse: str = "none"
+    # scan's sample, as frame to frame), "first" (default: only for the second scan, which has no
+    # velocity to predict from; later the dense refinement against the map starts from the
+    # constant-velocity prediction) or "none" (never)
+    coarse: str = "first"
     dense_iterations: int = 0  # dense refinement iterations against the map (0 = the checkpoint's)
     # Geman-McClure weight on each dense point-to-plane residual r: (c^2 / (c^2 + r^2))^2 with
     # c = robust_kernel x sigma (the adaptive threshold's); 0 = off
@@ -86,7 +88,7 @@ class LocalMapParams:
                               f"or 'all' (got {self.normals!r})")
 
 
-COARSE_MODES = ("scan", "none")
+COARSE_MODES = ("scan", "first", "none")
 # the first version's choices (docs/model.md: the speed table's "before" column)
 FIRST_VERSION = {"search": "rebuild", "normals": "all", "coarse": "scan", "robust_kernel": 0.0, "dense_iterations": 0}
 
@@ -235,7 +237,7 @@ class LocalMapOdometry:
         net, p, lp = self.model, self.model.params, self.params
         ps, ns, fs, i_fine = enc = self._encode(scan)
         T = torch.from_numpy(self.T_last.copy())[None]
-        if lp.coarse == "scan":
+        if lp.coarse == "scan" or (lp.coarse == "first" and len(self.poses) == 1):
             pt, nt, ft, _ = self.prev_enc
             for step, lv in enumerate(net.step_levels):
                 ps_w, ns_w = transform(T, ps[lv]), rotate(T, ns[lv])

@@ -18,7 +18,7 @@ def main(argv=None) -> dict:
     preset = args.preset or cfg.data.synth_preset
     out = args.out or str(cfg.catalog_path().parent)
     seed = cfg.data.synth_seed if args.seed is None else args.seed
-    catalog = generate_pool(preset, out, seed, args.workers, cfg.data.kitti_poses, progress=True)
+    catalog = generate_pool(preset, out, seed, args.workers, cfg.data.kitti_poses)
     return {"catalog": str(catalog), "preset": preset, "seed": seed}
 
 

@@ -33,7 +33,7 @@ def tiny_pool(tmp_path_factory) -> Path:
     from activelo_dist.pipeline.synth_job import generate_pool
 
     out = tmp_path_factory.mktemp("tiny_pool")
-    return Path(generate_pool("tiny", out, seed=0, workers=1, progress=False, in_process=True))
+    return Path(generate_pool("tiny", out, seed=0, workers=1, in_process=True))
 
 
 @pytest.fixture

@@ -6,10 +6,13 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "activelo_dist"
 
 FORBIDDEN = {
-    "core": {"ray", "torch", "mlflow", "open3d", "pyarrow", "activelo_dist.data", "activelo_dist.model",
-             "activelo_dist.pipeline", "activelo_dist.cli"},
-    "data": {"ray", "torch", "mlflow", "activelo_dist.model", "activelo_dist.pipeline", "activelo_dist.cli"},
-    "model": {"ray", "mlflow", "activelo_dist.pipeline", "activelo_dist.cli"},
+    "core": {"ray", "torch", "mlflow", "open3d", "pyarrow", "rich", "tqdm", "activelo_dist.data",
+             "activelo_dist.model", "activelo_dist.pipeline", "activelo_dist.cli"},
+    "data": {"ray", "torch", "mlflow", "rich", "tqdm", "activelo_dist.model", "activelo_dist.pipeline",
+             "activelo_dist.cli"},
+    "model": {"ray", "mlflow", "rich", "tqdm", "activelo_dist.pipeline", "activelo_dist.cli"},
+    # the terminal is the surface's: pipeline reports progress fields (pipeline/progress.py), cli renders them
+    "pipeline": {"rich", "tqdm", "activelo_dist.cli"},
 }
 
 
@@ -45,6 +48,10 @@ def test_data_has_no_ray_torch_mlflow():
 
 def test_model_has_no_ray_or_mlflow():
     assert _violations("model") == []
+
+
+def test_pipeline_does_not_draw_on_the_terminal():
+    assert _violations("pipeline") == []
 
 
 def test_checker_catches_a_violation(tmp_path):

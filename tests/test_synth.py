@@ -378,14 +378,14 @@ def test_generate_pool_with_ray_skips_complete_sequences(tmp_path, ray_local):
 
     out = tmp_path / "pool"
     (out / ".synth_tmp" / "snow000-deadbeef" / "sequences").mkdir(parents=True)  # leftover of a killed run
-    cat = generate_pool("tiny", out, seed=3, workers=2, progress=False)
+    cat = generate_pool("tiny", out, seed=3, workers=2)
     table = read_catalog(cat).to_pydict()
     specs = build_preset("tiny", seed=3)
     assert table["sequence_id"] == [s.sequence_id for s in specs]
     assert set(table["split"]) == {"pool", "test"} and "difficulty" in table and "scene" in table
     assert not (out / ".synth_tmp").exists() or not any((out / ".synth_tmp").iterdir())
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*.bin")}
-    generate_pool("tiny", out, seed=3, workers=2, progress=False)
+    generate_pool("tiny", out, seed=3, workers=2)
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.bin")} == mtimes
 
 

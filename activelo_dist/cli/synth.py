@@ -42,14 +42,14 @@ def register(app: typer.Typer, data_app: typer.Typer) -> None:
         claim_folder(out, "activelo data synth", force=force or earlier_pool, accept=["activelo run"])
         t0 = time.perf_counter()
         name = preset or cfg.data.synth_preset
-        with quiet(out, "synth", verbose, f"synth: generating the '{name}' pool into {out}"):
+        with quiet(out, "synth", verbose, f"synth: generating the '{name}' pool into {out}") as con:
             path = generate_pool(
                 preset or cfg.data.synth_preset,
                 out,
                 seed=cfg.data.synth_seed if seed is None else seed,
                 workers=workers,
                 kitti_poses=str(kitti_poses) if kitti_poses is not None else cfg.data.kitti_poses,
-                progress=True,
+                progress=con.feed(),
                 ray_cfg=cfg.ray.model_copy(update={"num_cpus": max(1, workers)}) if not cfg.ray.address else cfg.ray,
                 in_process=no_ray,
                 only=list(only or []),

@@ -27,8 +27,9 @@ from activelo_dist.pipeline.strategies import get_strategy
 logger = logging.getLogger(__name__)
 
 
-def ensure_pool(cfg: Config) -> Path:
-    """The catalog path; generates the configured synthetic pool first when it is absent."""
+def ensure_pool(cfg: Config, progress: ProgressWriter | None = None) -> Path:
+    """The catalog path; generates the configured synthetic pool first when it is absent (its
+    progress to ``progress``, then back to the pool phase)."""
     from activelo_dist.data.catalog import catalog_exists
 
     path = cfg.catalog_path()
@@ -43,8 +44,11 @@ def ensure_pool(cfg: Config) -> Path:
     from activelo_dist.pipeline.synth_job import generate_pool
 
     logger.info("catalog %s absent: generating the '%s' synthetic pool", path, cfg.data.synth_preset)
-    return Path(generate_pool(cfg.data.synth_preset, path.parent, cfg.data.synth_seed, cfg.ray.num_cpus,
-                              cfg.data.kitti_poses, progress=True, ray_cfg=cfg.ray))
+    out = Path(generate_pool(cfg.data.synth_preset, path.parent, cfg.data.synth_seed, cfg.ray.num_cpus,
+                             cfg.data.kitti_poses, progress=progress, ray_cfg=cfg.ray))
+    if progress is not None:
+        progress.update(phase="pool", detail="check the sequences")
+    return out
 
 
 def prepare_catalog(cfg: Config, catalog_path: Path) -> Path:
@@ -126,7 +130,7 @@ class LoopDriver:
         exp_dir = cfg.experiment_dir()
         progress = ProgressWriter(exp_dir / PROGRESS_FILE)
         progress.update(phase="pool", detail="generate or check the pool", run="", n_runs=0)
-        catalog = prepare_catalog(cfg, ensure_pool(cfg))
+        catalog = prepare_catalog(cfg, ensure_pool(cfg, progress))
         check_budget(cfg, catalog)
         # every strategy over every seed; seed-major, so a stopped benchmark has whole seeds
         plan = [(name, seed) for seed in cfg.strategy.seeds for name in cfg.strategy.names]

@@ -3,8 +3,13 @@
 The driver actor runs the loop inside Ray, so it cannot draw on the user's terminal. It writes
 ``progress.json`` (atomically, on every phase change) into the experiment folder:
 ``{run, run_index, n_runs, round, n_rounds, phase, detail, train_dir, epoch_from, epoch_to,
-steps_done, steps_total, started}``. The console (``cli/console.py``) polls that file, and during
-training Ray Train's own ``checkpoint_manager_snapshot.json`` for the epoch and loss reached.
+steps_done, steps_total, started}``; while a pool is generated, ``phase="synth"`` with ``preset``,
+``seq_done``, ``seq_total`` and the last sequence in ``detail``. The console (``cli/console.py``)
+polls that file, and during training Ray Train's own ``checkpoint_manager_snapshot.json`` for the
+epoch and loss reached.
+
+Work that reports progress takes a ``ProgressSink``: this module's ``ProgressWriter`` (the file),
+or the console's ``feed()`` when the work runs in the command's own process (``data synth``).
 """
 
 from __future__ import annotations
@@ -13,10 +18,17 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import Protocol
 
 from activelo_dist.data.outputs import temp_path
 
 PROGRESS_FILE = "progress.json"
+
+
+class ProgressSink(Protocol):
+    """Where a long job reports its progress fields (the ones listed above)."""
+
+    def update(self, **fields) -> None: ...
 
 
 class ProgressWriter:

@@ -20,6 +20,7 @@ from activelo_dist.data.catalog import make_catalog, write_catalog
 from activelo_dist.data.synth.generate import TMP_DIR, generate_sequence, is_sequence_complete
 from activelo_dist.data.synth.presets import GENERATOR_VERSION, PRESET_VERSIONS, SequenceSpec, build_preset
 from activelo_dist.errors import ActiveLOError
+from activelo_dist.pipeline.progress import ProgressSink
 from activelo_dist.pipeline.ray_utils import init_ray
 
 logger = logging.getLogger(__name__)
@@ -33,36 +34,46 @@ def _generate_task(spec: dict, out_root: str) -> dict:
     return generate_sequence(SequenceSpec.model_validate(spec), out_root, nthreads=1)
 
 
-def _run_ray(specs: list[SequenceSpec], out_root: Path, workers: int, progress: bool,
-             ray_cfg: RayConfig | None) -> dict[str, dict]:
-    from tqdm import tqdm
+class _Report:
+    """One line per finished sequence in the log, and the same count to the progress sink."""
 
+    def __init__(self, preset: str, total: int, sink: ProgressSink | None):
+        self.preset, self.total, self.sink, self.done = preset, total, sink, 0
+        self._send(detail="")
+
+    def _send(self, **fields) -> None:
+        if self.sink is not None:
+            self.sink.update(phase="synth", preset=self.preset, seq_done=self.done, seq_total=self.total, **fields)
+
+    def finished(self, sequence_id: str) -> None:
+        self.done += 1
+        logger.info("synth %d/%d sequences: %s", self.done, self.total, sequence_id)
+        self._send(detail=sequence_id)
+
+
+def _run_ray(specs: list[SequenceSpec], out_root: Path, workers: int, report: _Report,
+             ray_cfg: RayConfig | None) -> dict[str, dict]:
     init_ray(ray_cfg or RayConfig(num_cpus=max(1, workers)))
     rows: dict[str, dict] = {}
     pending = list(specs)
     in_flight: dict = {}
-    bar = tqdm(total=len(specs), desc="synth sequences", unit="seq", disable=not progress)
-    try:
-        while pending or in_flight:
-            while pending and len(in_flight) < max(1, workers):
-                spec = pending.pop(0)
-                in_flight[_generate_task.remote(spec.model_dump(mode="json"), str(out_root))] = spec
-            done, _ = ray.wait(list(in_flight), num_returns=1)
-            for ref in done:
-                spec = in_flight.pop(ref)
-                try:
-                    rows[spec.sequence_id] = ray.get(ref)
-                except ray.exceptions.RayTaskError as exc:
-                    for ref_left in in_flight:
-                        ray.cancel(ref_left)
-                    cause = getattr(exc, "cause", None)
-                    if isinstance(cause, ActiveLOError):
-                        raise cause from None
-                    raise
-                bar.update(1)
-                bar.set_postfix_str(spec.sequence_id)
-    finally:
-        bar.close()
+    while pending or in_flight:
+        while pending and len(in_flight) < max(1, workers):
+            spec = pending.pop(0)
+            in_flight[_generate_task.remote(spec.model_dump(mode="json"), str(out_root))] = spec
+        done, _ = ray.wait(list(in_flight), num_returns=1)
+        for ref in done:
+            spec = in_flight.pop(ref)
+            try:
+                rows[spec.sequence_id] = ray.get(ref)
+            except ray.exceptions.RayTaskError as exc:
+                for ref_left in in_flight:
+                    ray.cancel(ref_left)
+                cause = getattr(exc, "cause", None)
+                if isinstance(cause, ActiveLOError):
+                    raise cause from None
+                raise
+            report.finished(spec.sequence_id)
     return rows
 
 
@@ -89,7 +100,7 @@ def generate_pool(
     seed: int = 0,
     workers: int = 2,
     kitti_poses: str | Path | None = None,
-    progress: bool = True,
+    progress: ProgressSink | None = None,
     ray_cfg: RayConfig | None = None,
     in_process: bool = False,
     only: list[str] | None = None,
@@ -101,7 +112,8 @@ def generate_pool(
     data.kitti_poses. ``workers``: sequences generated at once (Ray tasks of one CPU each);
     ``in_process``: no Ray, one sequence after another in this process. ``only``: split names
     (pool, test, val) and sequence ids; just those sequences are generated and catalogued
-    (``select_specs``). Returns the catalog path.
+    (``select_specs``). ``progress``: where the count of finished sequences goes (the console's
+    feed, the driver's progress file); each one is also an INFO log line. Returns the catalog path.
     """
     if kitti_poses is None:
         kitti_poses = DataConfig().kitti_poses
@@ -117,13 +129,13 @@ def generate_pool(
                 len(specs) - len(todo), out_root)
     rows: dict[str, dict] = {}
     if todo:
+        report = _Report(preset_name, len(todo), progress)
         if in_process:
-            from tqdm import tqdm
-
-            for spec in tqdm(todo, desc="synth sequences", unit="seq", disable=not progress):
+            for spec in todo:
                 rows[spec.sequence_id] = generate_sequence(spec, out_root, nthreads=0)
+                report.finished(spec.sequence_id)
         else:
-            rows.update(_run_ray(todo, out_root, workers, progress, ray_cfg))
+            rows.update(_run_ray(todo, out_root, workers, report, ray_cfg))
     for spec in specs:  # complete ones: the row comes from the files
         if spec.sequence_id not in rows:
             rows[spec.sequence_id] = generate_sequence(spec, out_root)

@@ -49,7 +49,7 @@ def main() -> None:
         catalog_path = Path(args.catalog)
     else:
         catalog_path = generate_pool(args.preset, tmp / "pool", seed=0, workers=2,
-                                     kitti_poses=cfg.data.kitti_poses, progress=False)
+                                     kitti_poses=cfg.data.kitti_poses)
     catalog = read_catalog(catalog_path)
     ids = [s for s, sp in zip(catalog.column("sequence_id").to_pylist(), catalog.column("split").to_pylist(),
                               strict=True) if sp == "pool"]

@@ -306,13 +306,9 @@ class ITSSConfig(FeatureSettings):
     features_cache: Literal["", "root"] = ""
 
 
-class AISConfig(Section):
-    h: int = Field(5, ge=1)
-    srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
-    pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
-    # Eq. 17 (pipeline/strategies.eq17) adds the two terms' mid-rank percentiles; PIL below this
-    # floor is the net's numerical resolution, tied instead of ordered by float noise.
-    pil_floor: float = Field(1e-3, ge=0)
+class PairScoring(Section):
+    """What a pair's SRL and PIL depend on (model/scoring.py, core/ais.py): the ``ais`` section's."""
+
     # SRL residuals are truncated here (m): a point without counterpart costs this much.
     srl_max_residual_m: float = Field(0.5, gt=0)
     aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 15 (Sigma scale)
@@ -323,7 +319,25 @@ class AISConfig(Section):
     # learned pyramid; the refinement converges to one pose under every augmentation, so with it PIL
     # is below the floor on most sequences; docs/active_loop.md has the measurement).
     pil_dense: bool = False
-    n_augmentations: int = Field(4, ge=2)
+    n_augmentations: int = Field(4, ge=2)  # c
+
+
+class ScoreParams(PairScoring):
+    """``PairScoring`` and the seed and round that seed each pair's augmentations (``ais.pair_seed``)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    seed: int = 0
+    round_idx: int = 0
+
+
+class AISConfig(PairScoring):
+    h: int = Field(5, ge=1)
+    srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
+    pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
+    # Eq. 17 (pipeline/strategies.eq17) adds the two terms' mid-rank percentiles; PIL below this
+    # floor is the net's numerical resolution, tied instead of ordered by float noise.
+    pil_floor: float = Field(1e-3, ge=0)
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)
     num_actors: int = Field(1, ge=1)

@@ -29,7 +29,7 @@ def score_pair(predictor, src: dict, tgt: dict, sequence_id: str, pair_index: in
     return score_pairs(predictor, [(src, tgt, sequence_id, pair_index)], params)[0]
 
 
-def kabsch_predictor(src, tgt, src_n, tgt_n):
+def kabsch_predictor(src, tgt, src_n, tgt_n, **_net_options):  # e.g. dense_iterations: no net here
     return np.stack([kabsch(s, t) for s, t in zip(src, tgt, strict=True)])
 
 
@@ -53,7 +53,7 @@ def test_pil_is_positive_for_a_predictor_that_ignores_the_input():
     T_true = small_pose(0.8, 0.1, 0.02, 0.01, -0.01, 0.05)
     src, tgt = _pair(T_true)
 
-    def constant(src, tgt, src_n, tgt_n):
+    def constant(src, tgt, src_n, tgt_n, **_net_options):
         return np.repeat(T_true[None], len(src), 0)
 
     row = score_pair(constant, src, tgt, "seq", 0, ScoreParams(aug_scale=0.5, n_augmentations=6))
@@ -61,7 +61,7 @@ def test_pil_is_positive_for_a_predictor_that_ignores_the_input():
     # and SRL is ~0 for the true pose on exact correspondences, large for a wrong pose
     assert row["srl"] < 1e-3
 
-    def wrong(src, tgt, src_n, tgt_n):
+    def wrong(src, tgt, src_n, tgt_n, **_net_options):
         return np.repeat((T_true @ small_pose(1.0, 0.5, 0, 0, 0, 0.1))[None], len(src), 0)
 
     assert score_pair(wrong, src, tgt, "seq", 0, ScoreParams())["srl"] > 0.05
@@ -71,7 +71,7 @@ def test_pair_scores_are_seeded_per_pair():
     T_true = small_pose()
     src, tgt = _pair(T_true)
 
-    def noisy(src, tgt, src_n, tgt_n):  # depends on the input only
+    def noisy(src, tgt, src_n, tgt_n, **_net_options):  # depends on the input only
         return np.stack([kabsch(s, t) @ small_pose(0.01 * s[0, 0], 0, 0, 0, 0, 0) for s, t in zip(src, tgt, strict=True)])
 
     a = score_pair(noisy, src, tgt, "seq", 3, ScoreParams(seed=1, round_idx=2))
@@ -227,7 +227,7 @@ def test_normalised_pil_does_not_grow_with_speed():
         T_true = small_pose(speed, 0.1 * speed, 0.02, 0.01, -0.01, 0.05)
         src, tgt = _pair(T_true)
 
-        def constant(src, tgt, src_n, tgt_n, T=T_true):
+        def constant(src, tgt, src_n, tgt_n, T=T_true, **_net_options):
             return np.repeat(T[None], len(src), 0)
 
         raw.append(score_pair(constant, src, tgt, "seq", 0, ScoreParams(n_augmentations=32, pil_normalise="none"))["pil"])

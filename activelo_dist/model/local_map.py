@@ -29,12 +29,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from activelo_dist.config import LocalMapConfig
 from activelo_dist.core.se3 import rotation_angle, se3_inverse
 from activelo_dist.data.kitti import KittiSequence
 from activelo_dist.data.local_map import MapScans, VoxelMap
@@ -47,51 +48,16 @@ INFERENCE_MODES = ("frame_to_frame", "local_map")
 MAP_METHODS = ("net", "icp")
 
 
-@dataclass
-class LocalMapParams:
-    """Plain arguments of local-map odometry (the ``model.local_map`` config section)."""
-
-    voxel_size_m: float = 1.0
-    max_points_per_voxel: int = 20
-    max_distance_m: float = 60.0  # map points farther than this from the current pose are dropped
-    max_range_m: float = 0.0  # scan points added only within this range of their sensor (0 = all)
-    source_points: int = 0  # points of the source sample at inference (0 = the checkpoint's n_points)
-    initial_threshold_m: float = 2.0
-    min_motion_m: float = 0.1
-    gate_min_m: float = 0.3
-    gate_max_m: float = 0.0  # 0 = the checkpoint's dense_max_corr_m
-    icp_iterations: int = 50
-    icp_tol_m: float = 1e-4
-    icp_tol_rad: float = 1e-5
-    # the net's pyramid levels before the dense refinement: "scan" (the sample against the previous
-    # scan's sample, as frame to frame) or "none" (the dense refinement against the map starts from
-    # the constant-velocity prediction)
-    coarse: str = "scan"
-    dense_iterations: int = 0  # dense refinement iterations against the map (0 = the checkpoint's)
-    # Geman-McClure weight on each dense point-to-plane residual r: (c^2 / (c^2 + r^2))^2 with
-    # c = robust_kernel x sigma (the adaptive threshold's); 0 = off
-    robust_kernel: float = 0.0
-    search: str = "incremental"  # the map's nearest-neighbour structure (data/local_map.py)
-    rebuild_fraction: float = 0.25
-    normals: str = "kept"  # of the map: "kept" (only for the points the map keeps) or "all" (preprocessing)
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> LocalMapParams:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in (d or {}).items() if k in names})
-
-    def __post_init__(self):
-        if self.coarse not in COARSE_MODES or self.normals not in ("kept", "all"):
-            raise ConfigError(f"local map: coarse must be one of {COARSE_MODES} (got {self.coarse!r}), normals 'kept' "
-                              f"or 'all' (got {self.normals!r})")
-
-
-COARSE_MODES = ("scan", "none")
+# The settings are the ``model.local_map`` config section (``config.LocalMapConfig``); the ICP
+# baseline's stopping rule is fixed: at most this many iterations, or an update below both tolerances.
+ICP_ITERATIONS = 50
+ICP_TOL_M = 1e-4
+ICP_TOL_RAD = 1e-5
 # the first version's choices (docs/model.md: the speed table's "before" column)
 FIRST_VERSION = {"search": "rebuild", "normals": "all", "coarse": "scan", "robust_kernel": 0.0, "dense_iterations": 0}
 
 
-def source_params(meta: dict, params: LocalMapParams, base: dict | None = None) -> PreprocessParams:
+def source_params(meta: dict, params: LocalMapConfig, base: dict | None = None) -> PreprocessParams:
     """The checkpoint's preprocessing with ``source_points`` source points (when set) and a dense target."""
     pre = dict(meta.get("preprocess") or base or {})
     if params.source_points > 0:
@@ -103,7 +69,7 @@ def source_params(meta: dict, params: LocalMapParams, base: dict | None = None) 
     return pp
 
 
-def scan_source(pp: PreprocessParams, params: LocalMapParams, cache_root=None, point_columns: int = 4):
+def scan_source(pp: PreprocessParams, params: LocalMapConfig, cache_root=None, point_columns: int = 4):
     """Where the scans come from: ``MapScans`` (no normals of the cloud beyond what the map keeps) or, with
     ``normals="all"``, the preprocessing cache (every cloud point's normals, as training has them)."""
     if params.normals == "kept":
@@ -139,7 +105,7 @@ class LocalMapOdometry:
     returns each pose."""
 
     model: OdometryNet | None
-    params: LocalMapParams
+    params: LocalMapConfig
     max_range_m: float = 60.0  # of the preprocessing: scales the rotation part of the model error
     method: str = "net"
     timings: dict = field(default_factory=dict)
@@ -269,10 +235,9 @@ class LocalMapOdometry:
     def _icp(self, scan: dict, T_world_prev: np.ndarray, gate: float) -> np.ndarray:
         """Point-to-plane ICP of the scan's sample against the map: the project's solver, unit weights
         times the target's planarity and the gate (no learned weight)."""
-        p = self.params
         src = torch.from_numpy(np.asarray(scan["xyz"], np.float32))[None]
         T = torch.from_numpy(self.T_last.copy())[None]
-        for _ in range(max(1, p.icp_iterations)):
+        for _ in range(ICP_ITERATIONS):
             pw = transform(T, src)
             dist, q, n_q, plan_q = self._map_matches(pw, T_world_prev, gate)
             ok = torch.isfinite(dist)
@@ -281,12 +246,12 @@ class LocalMapOdometry:
             dT = point_to_plane_step(pw, q, n_q, (plan_q * ok).double())
             T = dT @ T
             c = float(np.clip((np.trace(dT[0, :3, :3].numpy()) - 1.0) / 2.0, -1.0, 1.0))
-            if float(dT[0, :3, 3].norm()) < p.icp_tol_m and np.arccos(c) < p.icp_tol_rad:
+            if float(dT[0, :3, 3].norm()) < ICP_TOL_M and np.arccos(c) < ICP_TOL_RAD:
                 break
         return T[0].numpy()
 
 
-def run_local_map(model: OdometryNet | None, scans, params: LocalMapParams, max_range_m: float = 60.0,
+def run_local_map(model: OdometryNet | None, scans, params: LocalMapConfig, max_range_m: float = 60.0,
                   method: str = "net", progress=None, clock: Callable[[], float] = time.perf_counter,
                   ) -> tuple[np.ndarray, LocalMapOdometry]:
     """``T_world_lidar [n, 4, 4]`` of prepared scans (an iterable of ``ScanCache`` dicts) and the odometry
@@ -305,14 +270,14 @@ def predict_sequence_local_map(
     meta: dict,
     root: str | Path,
     sequence_id: str,
-    params: LocalMapParams | dict | None = None,
+    params: LocalMapConfig | dict | None = None,
     cache_root: str | Path | None = None,
     point_columns: int = 4,
     method: str = "net",
     base_preprocess: dict | None = None,
 ) -> np.ndarray:
     """``T_world_lidar [n_scans, 4, 4]`` of a sequence's scans (first = identity) against the local map."""
-    params = params if isinstance(params, LocalMapParams) else LocalMapParams.from_dict(params)
+    params = params if isinstance(params, LocalMapConfig) else LocalMapConfig.from_dict(params or {})
     seq = KittiSequence(root, sequence_id, point_columns)
     frames = [int(f) for f in seq.scan_frames]
     if not frames:
@@ -321,7 +286,3 @@ def predict_sequence_local_map(
     cache = scan_source(pp, params, cache_root, point_columns)
     T, _ = run_local_map(model, (cache.get(root, sequence_id, f) for f in frames), params, pp.max_range_m, method)
     return T
-
-
-def local_map_params_dict(params: LocalMapParams) -> dict:
-    return asdict(params)

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from activelo_dist.config import ScoreParams
 from activelo_dist.core import ais
 from activelo_dist.core.ais import augment_points, pair_seed, rotate_vectors
 
@@ -27,21 +27,6 @@ logger = logging.getLogger(__name__)
 # predictor(src_xyz [B,N,3], tgt_xyz [B,N,3], src_normals [B,N,3], tgt_normals [B,N,3]) -> T_tgt_src [B,4,4];
 # called with ``tgt_dense=[target scan dict] * B`` as well when the target scan has a dense cloud.
 Predictor = Callable[..., np.ndarray]
-
-
-@dataclass(frozen=True)
-class ScoreParams:
-    aug_scale: float = 0.5  # α of Eq. 15, in (0, 1)
-    n_augmentations: int = 4  # c
-    seed: int = 0
-    round_idx: int = 0
-    srl_max_residual_m: float = 0.5  # truncation of the point-to-plane residuals (core/ais.py)
-    # "augmentation": each variance divided by the variance the augmentations themselves have
-    # (core/ais.normalised_inconsistency), so PIL does not grow with speed; "none": Eq. 16 as is.
-    pil_normalise: str = "augmentation"
-    # The augmented passes with the net's dense refinement (True) or without it (False: PIL then
-    # measures the learned pyramid, not the basin of the ICP-like refinement; docs/active_loop.md).
-    pil_dense: bool = True
 
 
 def point_to_plane_abs(src_xyz: np.ndarray, tgt_xyz: np.ndarray, tgt_normals: np.ndarray, T: np.ndarray,

@@ -135,16 +135,17 @@ def run_odometry(
         raise DataError(f"{seq.velodyne_dir}: one scan only (frame {frames[0]}); odometry needs at least 2")
     import torch
 
+    from activelo_dist.config import LocalMapConfig
     from activelo_dist.data.preprocess import PreprocessParams, ScanCache
     from activelo_dist.model.infer import load_checkpoint, predict_scans
-    from activelo_dist.model.local_map import LocalMapOdometry, LocalMapParams, scan_source, source_params
+    from activelo_dist.model.local_map import LocalMapOdometry, scan_source, source_params
     from activelo_dist.model.pairs import with_tree
 
     model, meta = load_checkpoint(checkpoint)
     out = Path(out_dir).expanduser()
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    lm = LocalMapParams.from_dict(local_map)
+    lm = LocalMapConfig.from_dict(local_map or {})
     pp = source_params(meta, lm) if mode == "local_map" else PreprocessParams.from_dict(meta.get("preprocess", {}))
     # one pass: every scan preprocessed once, in memory (local_map: normals only where the map keeps points)
     cache = scan_source(pp, lm, None, point_columns) if mode == "local_map" else ScanCache(None, pp, point_columns)

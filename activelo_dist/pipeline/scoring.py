@@ -27,7 +27,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import ray
 
-from activelo_dist.config import Config
+from activelo_dist.config import Config, PairScoring
 from activelo_dist.data.outputs import temp_path
 from activelo_dist.pipeline.features import rows_per_batch
 from activelo_dist.pipeline.ray_utils import init_ray
@@ -46,15 +46,7 @@ def scorer_kwargs(cfg: Config, checkpoint: str, round_idx: int, seed: int) -> di
         "checkpoint": str(checkpoint),
         "cache_root": None if root is None else str(root),
         "preprocess": preprocess_params(cfg.preprocessing).model_dump(),
-        "params": {
-            "aug_scale": cfg.ais.aug_scale,
-            "n_augmentations": cfg.ais.n_augmentations,
-            "seed": seed,
-            "round_idx": round_idx,
-            "srl_max_residual_m": cfg.ais.srl_max_residual_m,
-            "pil_normalise": cfg.ais.pil_normalise,
-            "pil_dense": cfg.ais.pil_dense,
-        },
+        "params": {**PairScoring.of(cfg.ais).model_dump(), "seed": seed, "round_idx": round_idx},  # ScoreParams
         "torch_threads": 1,
         "point_columns": cfg.data.point_columns,
         "pairs_per_forward": cfg.ais.batch_size,

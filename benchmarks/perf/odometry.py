@@ -77,7 +77,6 @@ def main() -> None:
     from activelo_dist.model.infer import load_checkpoint, predict_scans
     from activelo_dist.model.local_map import (
         FIRST_VERSION,
-        LocalMapParams,
         run_local_map,
         scan_source,
         source_params,
@@ -92,8 +91,8 @@ def main() -> None:
 
     ci = 0 if args.clock == "cpu" else 1  # the clock of the per-sequence lines and frames/s
     cfg = load_config([], args.sets)
-    lm = LocalMapParams.from_dict(cfg.model.local_map.model_dump())
-    lm_before = LocalMapParams.from_dict({**lm.__dict__, **FIRST_VERSION})
+    lm = cfg.model.local_map
+    lm_before = lm.model_copy(update=FIRST_VERSION)
     model, meta = load_checkpoint(args.checkpoint)
     pp = source_params(meta, lm)
     pp_f2f = PreprocessParams.from_dict(meta.get("preprocess", {}))
@@ -166,7 +165,7 @@ def main() -> None:
                     fh.write(json.dumps(row) + "\n")
     groups = sorted(set(group_of.values()))
     out: dict = {"clock": args.clock, "catalog": args.catalog, "split": args.split, "n_sequences": len(rows),
-                 "n_scans": n_scans_total, "checkpoint": args.checkpoint, "local_map": lm.__dict__,
+                 "n_scans": n_scans_total, "checkpoint": args.checkpoint, "local_map": lm.model_dump(),
                  "source_points": pp.n_points, "load_average_1min": os.getloadavg()[0],
                  "methods": {}, "sequences_t_rel_pct": {}}
     for m in args.methods:

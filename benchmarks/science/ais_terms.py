@@ -50,7 +50,7 @@ def main() -> None:
     ap.add_argument("--cache", default="", help="preprocessed-scan cache root (default: a temporary folder)")
     args = ap.parse_args()
 
-    from activelo_dist.config import load_config
+    from activelo_dist.config import PairScoring, load_config
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.model.infer import load_checkpoint
     from activelo_dist.model.oracle import ground_truth_pairs, pair_errors
@@ -61,8 +61,7 @@ def main() -> None:
     ais = cfg.ais
     _, meta = load_checkpoint(args.checkpoint)
     cache = args.cache or tempfile.mkdtemp(prefix="activelo-ais-terms-")
-    base = {"aug_scale": ais.aug_scale, "n_augmentations": ais.n_augmentations,
-            "srl_max_residual_m": ais.srl_max_residual_m, "pil_normalise": ais.pil_normalise}
+    base = PairScoring.of(ais).model_dump()
     scorers = {v: PairScorer(args.checkpoint, cache, meta["preprocess"], {**base, "pil_dense": v == "dense"},
                              pairs_per_forward=ais.batch_size) for v in ("dense", "no_dense")}
     table = read_catalog(args.catalog)

@@ -358,8 +358,6 @@ class StrategyConfig(Section):
     epochs_init: int = Field(15, ge=1)
     epochs_round: int = Field(5, ge=1)
     epochs_full: int = Field(50, ge=1)
-    # Stop adding when the selected share of the pool reaches this fraction (1.0 = no cap).
-    max_budget_fraction: float = Field(1.0, gt=0, le=1)
     # Evaluate on the test groups after every k-th round's training (round 0 and the last always).
     eval_every: int = Field(1, ge=1)
     # Budgets (% of the pool) to evaluate at: the rounds whose selected share is nearest to each
@@ -480,9 +478,7 @@ class TrackingConfig(Section):
 class RayConfig(Section):
     # Empty: start (or join) a local cluster; "auto" or ray://… to join an existing one.
     address: str = ""
-    num_cpus: int = Field(2, ge=1)
-    node_ip_address: str = "127.0.0.1"
-    include_dashboard: bool = False
+    num_cpus: int = Field(2, ge=1)  # of a local cluster (on 127.0.0.1, no dashboard)
 
 
 class Config(Section):
@@ -547,6 +543,11 @@ def _deep_merge(base: dict, update: dict) -> dict:
 _MOVED = {"evaluation.baselines": "baselines.methods", "evaluation.baseline_min_range_m": "baselines.min_range_m",
           "evaluation.baseline_max_range_m": "baselines.max_range_m"}
 _MOVED |= {f"evaluation.{k}": f"baselines.{k}" for k in BaselinesConfig.model_fields if k.startswith(("icp_", "vgicp_", "kiss_"))}
+# Keys no shipped config or documented use needed, removed; a config (or a resolved config.yaml
+# of an older run) that sets one is told why.
+_REMOVED = {"strategy.max_budget_fraction": "a run selects until its rounds or the pool run out",
+            "ray.node_ip_address": "a local cluster is always on 127.0.0.1",
+            "ray.include_dashboard": "a local cluster runs without a dashboard"}
 
 
 # pydantic's strict-mode error types, in the words the messages have always used
@@ -559,8 +560,9 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         path = ".".join(str(p) for p in e["loc"])
         err_obj = (e.get("ctx") or {}).get("error")
         if e["type"] == "extra_forbidden":
-            moved = _MOVED.get(path)
-            lines.append(f"unknown key '{path}'" + (f" (now '{moved}')" if moved else ""))
+            moved, removed = _MOVED.get(path), _REMOVED.get(path)
+            lines.append(f"unknown key '{path}'" + (f" (now '{moved}')" if moved else "")
+                         + (f" (removed: {removed})" if removed else ""))
         elif e["type"] in _KIND_NAMES:
             got = e.get("input")
             lines.append(f"'{path}' must be {_KIND_NAMES[e['type']]}, got {type(got).__name__} {got!r}")

@@ -37,6 +37,18 @@ def test_a_baseline_setting_of_the_old_evaluation_section_says_where_it_went(tmp
     assert cfg.baselines.methods == ["kiss-icp"] and cfg.baselines.icp_voxel_m == 0.5 and cfg.baselines.max_range_m == 50
 
 
+def test_a_removed_setting_is_named_with_the_reason(tmp_path):
+    p = tmp_path / "old.yaml"  # as a resolved config.yaml of an older run has them
+    p.write_text("strategy:\n  max_budget_fraction: 1.0\nray:\n  node_ip_address: 127.0.0.1\n"
+                 "  include_dashboard: false\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([p])
+    msg = str(err.value)
+    assert "unknown key 'strategy.max_budget_fraction' (removed: a run selects until" in msg
+    assert "unknown key 'ray.node_ip_address' (removed: a local cluster is always on 127.0.0.1)" in msg
+    assert "unknown key 'ray.include_dashboard' (removed: a local cluster runs without a dashboard)" in msg
+
+
 def test_wrong_type_names_key(tmp_path):
     with pytest.raises(ConfigError, match=r"'ais\.h'"):
         load_config(None, ["ais.h=many"])

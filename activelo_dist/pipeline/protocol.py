@@ -2,8 +2,8 @@
 and the per-round evaluation file each run folder keeps.
 
 - **Budgets.** ``strategy.eval_budgets_pct`` (e.g. 9/23/38/52 %) names the budgets the paper
-  reports; each maps to the round whose planned selection (``itss.u + h·r`` sequences, capped by
-  ``strategy.max_budget_fraction``) is nearest to it, and a budget no round comes within h/2
+  reports; each maps to the round whose planned selection (``itss.u + h·r`` sequences, at most
+  the pool) is nearest to it, and a budget no round comes within h/2
   sequences of fails before any work (``check_protocol``). Round 0 and the last round are always
   evaluated. Without budgets, every ``eval_every``-th round is.
 - **lr drop.** With ``strategy.lr_drop_after_init`` (default) the drop ``train.lr → lr_after``
@@ -34,9 +34,8 @@ ROW_KEYS = ("sequence_id", "group", "t_rel", "r_rel", "rpe_t", "rpe_r", "n_segme
 
 
 def planned_selected(cfg, n_pool: int, r: int) -> int:
-    """Sequences selected for round r's training by the plan (u + h·r, capped by the budget)."""
-    cap = int(np.floor(cfg.strategy.max_budget_fraction * n_pool + 1e-9))
-    return int(min(cfg.itss.u + cfg.ais.h * r, cap, n_pool))
+    """Sequences selected for round r's training by the plan (u + h·r, at most the pool)."""
+    return int(min(cfg.itss.u + cfg.ais.h * r, n_pool))
 
 
 def budget_rounds(cfg, n_pool: int) -> dict[float, int]:

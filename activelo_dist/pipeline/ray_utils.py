@@ -34,7 +34,7 @@ def init_ray(ray_cfg: RayConfig | None = None, **overrides) -> None:
     """Join the cluster named by ``ray.address`` (or ``RAY_ADDRESS``) or start a local one.
 
     Idempotent: a second call with Ray already up does nothing. A local cluster binds to
-    ``ray.node_ip_address`` (127.0.0.1 by default) with the dashboard off.
+    127.0.0.1 only, with the dashboard off (docs/cluster.md).
     """
     if ray.is_initialized():
         return
@@ -45,13 +45,8 @@ def init_ray(ray_cfg: RayConfig | None = None, **overrides) -> None:
     if address:
         kwargs["address"] = address
     else:
-        if cfg.node_ip_address in ("127.0.0.1", "localhost"):
-            _loopback_only()
-        kwargs.update(
-            num_cpus=cfg.num_cpus,
-            include_dashboard=cfg.include_dashboard,
-            _node_ip_address=cfg.node_ip_address,
-        )
+        _loopback_only()
+        kwargs.update(num_cpus=cfg.num_cpus, include_dashboard=False, _node_ip_address="127.0.0.1")
     kwargs.update(overrides)
     logger.info("ray.init(%s)", {k: v for k, v in kwargs.items() if k != "runtime_env"})
     ray.init(**kwargs)

@@ -126,8 +126,8 @@ class RunSteps:
         return protocol.eval_rounds(self.cfg, self.n_pool, self.n_rounds)
 
     def is_last_round(self, r: int) -> bool:
-        """No selection after round r: the rounds, the pool or the budget cap are used up."""
-        return r >= self.n_rounds or not self.remaining_mask().any() or len(self.state.selected) >= self._budget_cap()
+        """No selection after round r: the rounds or the pool are used up."""
+        return r >= self.n_rounds or not self.remaining_mask().any() or len(self.state.selected) >= self.n_pool
 
     def planned_steps(self) -> int:
         """Steps of a full run (init, train/eval per round, score/select between rounds), for the ETA."""
@@ -157,9 +157,6 @@ class RunSteps:
 
     def budget_pct(self) -> float:
         return 100.0 * len(self.state.selected) / self.n_pool
-
-    def _budget_cap(self) -> int:
-        return int(np.floor(self.cfg.strategy.max_budget_fraction * self.n_pool + 1e-9))
 
     def _training_key(self, r: int) -> str:
         """Identifies a training result: the selection history and schedule up to round r."""
@@ -297,7 +294,7 @@ class RunSteps:
     def select(self, r: int) -> None:
         st, cfg = self.state, self.cfg
         remaining = self.remaining()
-        h = min(cfg.ais.h, len(remaining), self._budget_cap() - len(st.selected))
+        h = min(cfg.ais.h, len(remaining))
         self._phase(r, "select", f"top {h} of {len(remaining)}")
         t0 = time.perf_counter()
         if self.strategy.needs_scores:

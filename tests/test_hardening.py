@@ -130,23 +130,6 @@ def test_edited_pose_file_and_fixed_scan_are_recomputed(tiny_pool, tmp_path):
     assert _itss(tmp_path / "r", cat, out).features_reused
 
 
-def test_preprocessing_cache_recomputes_an_edited_scan(tmp_path):
-    from activelo_dist.data.preprocess import PreprocessParams, ScanCache
-    from tests.helpers import write_fake_sequence
-
-    root = write_fake_sequence(tmp_path / "d", "s0", n_frames=2, n_points=800)
-    cache = ScanCache(tmp_path / "cache", PreprocessParams(n_points=64, voxel_size_m=0.1))
-    a = cache.get(root, "s0", 1)["xyz"].copy()
-    path = root / "sequences" / "s0" / "velodyne" / "000001.bin"
-    pts = read_scan(path)
-    pts[:, :3] += 5.0  # same size, new content
-    write_scan(root, "s0", 1, pts)
-    st = path.stat()
-    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
-    b = cache.get(root, "s0", 1)["xyz"]
-    assert not np.allclose(a, b)
-
-
 # ---------------------------------------------------------------------------------------------
 # outputs: not an input, no silent overwrite of a foreign file, atomic
 # ---------------------------------------------------------------------------------------------

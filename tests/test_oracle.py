@@ -1,58 +1,10 @@
-"""Only the oracle reads the pool's ground truth: AIS scores do not change without the pose files.
+"""The oracle's ranking quantity: the true translation and rotation error of each predicted pair.
 
-Real parts: the shipped model (models/synthetic-benchmark.pt), the synthetic `tiny` pool on disk,
-the scoring job's actor classes run in process (no Ray needed for the claim).
+(That AIS scores, unlike the oracle, do not read the pool's pose files is tested with the
+poseless pools, tests/test_poseless.py.)
 """
 
-from pathlib import Path
-
 import numpy as np
-import pytest
-
-from activelo_dist.errors import DataError
-from tests.helpers import copy_pool
-
-MODEL = Path(__file__).resolve().parents[1] / "models" / "synthetic-benchmark.pt"
-
-
-def _batch(catalog: Path) -> dict:
-    from activelo_dist.data.catalog import Catalog
-
-    rows = Catalog.read(catalog).split("pool").rows()
-    return {"root": np.asarray([r["root"] for r in rows]), "sequence_id": np.asarray([r["sequence_id"] for r in rows])}
-
-
-def _kwargs(pil_dense: bool) -> dict:
-    from activelo_dist.model.infer import load_checkpoint
-
-    _, meta = load_checkpoint(str(MODEL))
-    return {"checkpoint": str(MODEL), "cache_root": None, "preprocess": meta["preprocess"],
-            "params": {"n_augmentations": 3, "seed": 0, "round_idx": 1, "pil_dense": pil_dense},
-            "max_pairs": 2, "pairs_per_forward": 4}
-
-
-@pytest.mark.parametrize("pil_dense", [False, True])
-def test_removing_the_pool_pose_files_changes_no_ais_score(tiny_pool, tmp_path, pil_dense):
-    from activelo_dist.model.oracle import OracleScorer
-    from activelo_dist.model.scoring import SequenceScorer
-
-    catalog = copy_pool(tiny_pool, tmp_path / "pool")
-    batch = _batch(catalog)
-    before = SequenceScorer(**_kwargs(pil_dense))(batch)
-    oracle = OracleScorer(**_kwargs(pil_dense))(batch)
-    assert np.all(np.isfinite(oracle["oracle_error"])) and np.all(oracle["n_pairs"] == 2)
-    removed = 0
-    for sid in batch["sequence_id"]:
-        (tmp_path / "pool" / "poses" / f"{sid}.txt").unlink()
-        removed += 1
-    assert removed == 5
-    after = SequenceScorer(**_kwargs(pil_dense))(batch)  # a fresh actor: nothing remembered
-    assert set(after) == set(before)
-    for k in before:
-        np.testing.assert_array_equal(after[k], before[k], err_msg=k)
-    # the oracle is the one that needs them
-    with pytest.raises(DataError, match="pose file missing"):
-        OracleScorer(**_kwargs(pil_dense))(batch)
 
 
 def test_oracle_error_is_the_true_translation_error():

@@ -1,4 +1,5 @@
-"""Pools without ground-truth poses: catalog, validation, ITSS trajectory source, AIS scores."""
+"""Pools without ground-truth poses: catalog, validation, ITSS trajectory source, AIS scores (only
+the oracle reads the pool's ground truth)."""
 
 import json
 import shutil
@@ -88,10 +89,13 @@ def test_itss_features_use_gt_else_the_estimate_and_say_which(tmp_path):
     assert FeatureParams().hash() != FeatureParams(trajectory_source="estimated").hash()
 
 
-def test_ais_scores_do_not_change_when_the_pool_pose_files_are_removed(tmp_path):
-    """Catalog → driver validation → AIS scoring: the same scores with and without pose files."""
+@pytest.mark.parametrize("pil_dense", [False, True])
+def test_ais_scores_do_not_change_when_the_pool_pose_files_are_removed(tmp_path, pil_dense):
+    """Catalog → driver validation → AIS scoring: the same scores with and without pose files; only
+    the oracle (the ground-truth ranking) reads them."""
     from activelo_dist.data.catalog import read_catalog
     from activelo_dist.model.net import build_model, model_params
+    from activelo_dist.model.oracle import OracleScorer
     from activelo_dist.model.scoring import SequenceScorer
     from activelo_dist.pipeline.job import prepare_catalog
     from activelo_dist.pipeline.scoring import scorer_kwargs
@@ -99,32 +103,40 @@ def test_ais_scores_do_not_change_when_the_pool_pose_files_are_removed(tmp_path)
 
     pool = _pool(tmp_path / "pool", ["s0", "s1", "s2"])
     torch.manual_seed(0)
-    cfg0 = load_config(None, [f"storage.root={tmp_path / 'r0'}", "preprocessing.n_points=128", "ais.n_augmentations=2"])
+    sets = ["preprocessing.n_points=128", "ais.n_augmentations=2", f"ais.pil_dense={str(pil_dense).lower()}"]
+    cfg0 = load_config(None, [f"storage.root={tmp_path / 'r0'}", *sets])
     model = build_model(cfg0.model)
     ckpt = tmp_path / "ckpt"
     ckpt.mkdir()
     save_checkpoint(ckpt, model, make_optimizer(model, 1e-3, (0.9, 0.99)), model_params(cfg0.model), {}, 1, [])
 
     def scores(run: str):
-        cfg = load_config(None, [f"storage.root={tmp_path / run}", "preprocessing.n_points=128",
-                                 "ais.n_augmentations=2"])
+        cfg = load_config(None, [f"storage.root={tmp_path / run}", *sets])
         cat = write_catalog(build_catalog(pool), tmp_path / run / "catalog.parquet")
         used = prepare_catalog(cfg, cat)
         report = json.loads((tmp_path / run / "quarantine" / "report.json").read_text())
         rows = read_catalog(used).select(["root", "sequence_id"]).to_pydict()
-        out = SequenceScorer(**scorer_kwargs(cfg, str(ckpt), 1, 0))({k: np.asarray(v) for k, v in rows.items()})
-        return read_catalog(cat).column("pose_source").to_pylist(), report["n_quarantined"], out
+        batch = {k: np.asarray(v) for k, v in rows.items()}
+        kwargs = scorer_kwargs(cfg, str(ckpt), 1, 0)
+        out = SequenceScorer(**kwargs)(batch)  # a fresh actor per call: nothing remembered
+        return read_catalog(cat).column("pose_source").to_pylist(), report["n_quarantined"], out, batch, kwargs
 
-    src_gt, nq_gt, with_poses = scores("r1")
+    src_gt, nq_gt, with_poses, batch, kwargs = scores("r1")
+    oracle = OracleScorer(**kwargs, max_pairs=2)(batch)
+    assert np.all(np.isfinite(oracle["oracle_error"])) and np.all(oracle["n_pairs"] == 2)
     for sid in ("s0", "s1", "s2"):
         (pool / "poses" / f"{sid}.txt").unlink()
-    src_none, nq_none, without = scores("r2")
+    src_none, nq_none, without, _, _ = scores("r2")
     assert src_gt == ["gt"] * 3 and src_none == ["none"] * 3
     assert nq_gt == nq_none == 0  # nothing quarantined for want of poses
     assert list(without["n_pairs"]) == [N - 1] * 3
-    for key in ("sequence_id", "srl", "pil", "var_r", "var_t", "n_pairs"):
+    assert set(without) == set(with_poses)
+    for key in with_poses:
         assert np.array_equal(np.asarray(with_poses[key]), np.asarray(without[key])), key
     assert np.all(np.isfinite(np.asarray(without["srl"])))
+    # the oracle is the one that needs them
+    with pytest.raises(DataError, match="pose file missing"):
+        OracleScorer(**kwargs, max_pairs=2)(batch)
 
 
 def test_itss_without_any_trajectory_says_how_to_get_one(tmp_path):

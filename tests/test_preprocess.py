@@ -177,7 +177,16 @@ def test_scan_cache_computes_once_and_notices_a_rewritten_scan(tmp_path):
     # A rewritten scan (new content) is recomputed, not served stale.
     write_scan(root, "a", 0, box_room(n=15000, seed=5))
     os.utime(root / "sequences" / "a" / "velodyne" / "000000.bin", ns=(1, 1))
-    assert not np.array_equal(cache.get(root, "a", 0)["xyz"], first["xyz"])
+    rewritten = cache.get(root, "a", 0)["xyz"].copy()
+    assert not np.array_equal(rewritten, first["xyz"])
+    # Even when the new content has the very same size (a scan edited in place, a millisecond later).
+    scan = root / "sequences" / "a" / "velodyne" / "000000.bin"
+    pts = read_scan(scan)
+    pts[:, :3] += 5.0
+    write_scan(root, "a", 0, pts)
+    st = scan.stat()
+    os.utime(scan, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert not np.allclose(cache.get(root, "a", 0)["xyz"], rewritten)
     # A corrupt cache file is recomputed with a warning.
     path.write_bytes(b"not an npz")
     assert cache.get(root, "a", 0)["xyz"].shape == (200, 3)

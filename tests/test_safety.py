@@ -503,6 +503,17 @@ def _fake_state(run_dir: Path, steps: list[str], finished: bool = False) -> None
     (run_dir / "state.json").write_text(json.dumps({"steps_done": steps, "finished": finished}))
 
 
+def _while_held(root: Path, *args):
+    """``activelo <args>`` while another process holds ``root``'s lock: a run stops there, right
+    after saying what it resumes."""
+    p = _holder(root, 120)
+    try:
+        return cli(*args)
+    finally:
+        p.kill()
+        p.wait()
+
+
 def test_a_rerun_says_what_it_resumes_or_reuses(tmp_path):
     root = tmp_path / "quick"  # named after the experiment: run folders sit in the root
     _fake_state(root / "activelo-s0", ["init", "train:0", "eval:0", "score:0", "select:0", "train:1", "eval:1",
@@ -510,22 +521,12 @@ def test_a_rerun_says_what_it_resumes_or_reuses(tmp_path):
     _fake_state(root / "random-s0", ["init", "train:0"])
     args = ["--set", f"storage.root={root}", "--set", "tracking.experiment=quick", "--set", "tracking.enabled=false",
             "--set", "strategy.names=[activelo,random,srl]", "--set", "strategy.rounds=3"]
-    p = _holder(root, 120)  # the run stops at the root's lock, right after saying what it resumes
-    try:
-        r = cli("run", *args)
-    finally:
-        p.kill()
-        p.wait()
+    r = _while_held(root, "run", *args)
     assert "activelo-s0: rounds 0-1 done, resuming at round 2" in r.stdout, r.stdout
     assert "random-s0: init, train:0 done, resuming in round 0" in r.stdout and "srl-s0" not in r.stdout
     for name in ("activelo-s0", "random-s0", "srl-s0"):
         _fake_state(root / name, ["init"], finished=True)
-    p = _holder(root, 120)
-    try:
-        r = cli("run", *args)
-    finally:
-        p.kill()
-        p.wait()
+    r = _while_held(root, "run", *args)
     assert "all runs finished; printing the table" in r.stdout, r.stdout
 
 

@@ -314,13 +314,9 @@ class ITSSConfig(FeatureSettings):
     features_cache: Literal["", "root"] = ""
 
 
-class AISConfig(Section):
-    h: int = Field(5, ge=1)
-    srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
-    pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
-    # Eq. 17 (pipeline/strategies.eq17) adds the two terms' mid-rank percentiles; PIL below this
-    # floor is the net's numerical resolution, tied instead of ordered by float noise.
-    pil_floor: float = Field(1e-3, ge=0)
+class PairScoring(Section):
+    """What a pair's SRL and PIL depend on (model/scoring.py, core/ais.py): the ``ais`` section's."""
+
     # SRL residuals are truncated here (m): a point without counterpart costs this much.
     srl_max_residual_m: float = Field(0.5, gt=0)
     aug_scale: float = Field(0.5, gt=0, lt=1)  # paper's alpha in Eq. 15 (Sigma scale)
@@ -331,7 +327,25 @@ class AISConfig(Section):
     # learned pyramid; the refinement converges to one pose under every augmentation, so with it PIL
     # is below the floor on most sequences; docs/active_loop.md has the measurement).
     pil_dense: bool = False
-    n_augmentations: int = Field(4, ge=2)
+    n_augmentations: int = Field(4, ge=2)  # c
+
+
+class ScoreParams(PairScoring):
+    """``PairScoring`` and the seed and round that seed each pair's augmentations (``ais.pair_seed``)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    seed: int = 0
+    round_idx: int = 0
+
+
+class AISConfig(PairScoring):
+    h: int = Field(5, ge=1)
+    srl_weight: float = Field(1.0, ge=0)  # paper's alpha in Eq. 17
+    pil_weight: float = Field(1.0, ge=0)  # paper's beta in Eq. 17
+    # Eq. 17 (pipeline/strategies.eq17) adds the two terms' mid-rank percentiles; PIL below this
+    # floor is the net's numerical resolution, tied instead of ordered by float noise.
+    pil_floor: float = Field(1e-3, ge=0)
     pair_stride: int = Field(1, ge=1)
     max_pairs_per_sequence: int = Field(0, ge=0)
     num_actors: int = Field(1, ge=1)
@@ -352,8 +366,6 @@ class StrategyConfig(Section):
     epochs_init: int = Field(15, ge=1)
     epochs_round: int = Field(5, ge=1)
     epochs_full: int = Field(50, ge=1)
-    # Stop adding when the selected share of the pool reaches this fraction (1.0 = no cap).
-    max_budget_fraction: float = Field(1.0, gt=0, le=1)
     # Evaluate on the test groups after every k-th round's training (round 0 and the last always).
     eval_every: int = Field(1, ge=1)
     # Budgets (% of the pool) to evaluate at: the rounds whose selected share is nearest to each
@@ -474,9 +486,7 @@ class TrackingConfig(Section):
 class RayConfig(Section):
     # Empty: start (or join) a local cluster; "auto" or ray://… to join an existing one.
     address: str = ""
-    num_cpus: int = Field(2, ge=1)
-    node_ip_address: str = "127.0.0.1"
-    include_dashboard: bool = False
+    num_cpus: int = Field(2, ge=1)  # of a local cluster (on 127.0.0.1, no dashboard)
 
 
 class Config(Section):
@@ -541,6 +551,11 @@ def _deep_merge(base: dict, update: dict) -> dict:
 _MOVED = {"evaluation.baselines": "baselines.methods", "evaluation.baseline_min_range_m": "baselines.min_range_m",
           "evaluation.baseline_max_range_m": "baselines.max_range_m"}
 _MOVED |= {f"evaluation.{k}": f"baselines.{k}" for k in BaselinesConfig.model_fields if k.startswith(("icp_", "vgicp_", "kiss_"))}
+# Keys no shipped config or documented use needed, removed; a config (or a resolved config.yaml
+# of an older run) that sets one is told why.
+_REMOVED = {"strategy.max_budget_fraction": "a run selects until its rounds or the pool run out",
+            "ray.node_ip_address": "a local cluster is always on 127.0.0.1",
+            "ray.include_dashboard": "a local cluster runs without a dashboard"}
 
 
 # pydantic's strict-mode error types, in the words the messages have always used
@@ -553,8 +568,9 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         path = ".".join(str(p) for p in e["loc"])
         err_obj = (e.get("ctx") or {}).get("error")
         if e["type"] == "extra_forbidden":
-            moved = _MOVED.get(path)
-            lines.append(f"unknown key '{path}'" + (f" (now '{moved}')" if moved else ""))
+            moved, removed = _MOVED.get(path), _REMOVED.get(path)
+            lines.append(f"unknown key '{path}'" + (f" (now '{moved}')" if moved else "")
+                         + (f" (removed: {removed})" if removed else ""))
         elif e["type"] in _KIND_NAMES:
             got = e.get("input")
             lines.append(f"'{path}' must be {_KIND_NAMES[e['type']]}, got {type(got).__name__} {got!r}")

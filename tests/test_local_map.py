@@ -234,10 +234,11 @@ def test_coarse_first_registers_the_first_fast_pair_that_the_map_alone_misses(ki
 
     from activelo_dist.data.kitti import KittiSequence
     from activelo_dist.model.infer import load_checkpoint
-    from activelo_dist.model.local_map import LocalMapParams, predict_sequence_local_map
+    from activelo_dist.config import LocalMapConfig
+    from activelo_dist.model.local_map import predict_sequence_local_map
 
     torch.set_num_threads(1)
-    assert LocalMapParams().coarse == "first"
+    assert LocalMapConfig().coarse == "first"
     model, meta = load_checkpoint(SHIPPED)
     seq = KittiSequence(kitti_root, "01")
     gt = seq.poses[seq.scan_frames]

@@ -232,9 +232,9 @@ def test_coarse_first_registers_the_first_fast_pair_that_the_map_alone_misses(ki
     0.76 m of 1.00 m); ``"first"`` (default) runs the pyramid levels for that scan only."""
     import torch
 
+    from activelo_dist.config import LocalMapConfig
     from activelo_dist.data.kitti import KittiSequence
     from activelo_dist.model.infer import load_checkpoint
-    from activelo_dist.config import LocalMapConfig
     from activelo_dist.model.local_map import predict_sequence_local_map
 
     torch.set_num_threads(1)

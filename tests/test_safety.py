@@ -564,8 +564,13 @@ def test_ctrl_c_during_run_prints_the_resume_line_and_the_rerun_says_it_resumed(
     cfg.write_text(TINY_LOOP_CONFIG.replace("{experiment}", "cc").format(root=tmp_path / "cc", catalog=tiny_pool))
     e = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "ACTIVELO_MLFLOW"))}
     e["PYTHONPATH"] = str(REPO)
+    # A user's Ctrl-C reaches a foreground process whose SIGINT is the default. A suite started in the
+    # background by a non-interactive shell (`bash .ci/run &`) hands its children SIGINT ignored, and
+    # Python keeps an inherited SIG_IGN: the run would never see the interrupt. So the child starts
+    # with the default disposition, as at a terminal.
     p = subprocess.Popen([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)], env=e,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     state = tmp_path / "cc" / "activelo-s0" / "state.json"
     t0 = time.time()
     while time.time() - t0 < 600 and not (state.is_file() and "train:0" in state.read_text()):

@@ -88,3 +88,20 @@ def copy_pool(src_catalog: Path, dst: Path) -> Path:
     t = read_catalog(src_catalog)
     t = t.set_column(t.column_names.index("root"), "root", pa.array([str(dst)] * t.num_rows))
     return write_catalog(t, dst / "catalog.parquet")
+
+
+def run_tiny_loop(tmp: Path, experiment: str, catalog: Path, edit=lambda text: text, timeout: int = 900):
+    """`activelo run` of TINY_LOOP_CONFIG (rooted at ``tmp/root``, ``edit`` applied to its text) in a
+    subprocess, without the caller's MLflow URI; asserts it finished. Returns (root, cfg path, env)."""
+    import os
+    import subprocess
+    import sys
+
+    text = edit(TINY_LOOP_CONFIG.replace("{experiment}", experiment).format(root=tmp / "root", catalog=catalog))
+    cfg = tmp / "cfg.yaml"
+    cfg.write_text(text)
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI")}
+    r = subprocess.run([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)],
+                       capture_output=True, text=True, timeout=timeout, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return tmp / "root", cfg, env

@@ -6,13 +6,10 @@ SQLite. The pool is the synthetic `tiny` preset (2 general + 3 snowy pool sequen
 """
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 
-from tests.helpers import TINY_LOOP_CONFIG
+from tests.helpers import run_tiny_loop
 
 pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
@@ -21,18 +18,13 @@ NAMES = ["activelo", "random", "random_init", "full", "oracle"]
 
 @pytest.fixture(scope="module")
 def protocol_run(tiny_pool, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("protocol")
-    text = TINY_LOOP_CONFIG.replace("{experiment}", "protocol").format(root=tmp / "root", catalog=tiny_pool)
     # u = 2 of 5 (40 %), +1 per round for 2 rounds (60, 80 %); evaluate at 40 and 80 % only
-    text = text.replace("  names: [activelo]\n", f"  names: [{', '.join(NAMES)}]\n")
-    text = text.replace("  rounds: 1\n", "  rounds: 2\n  epochs_full: 2\n  eval_budgets_pct: [40, 80]\n")
-    cfg = tmp / "cfg.yaml"
-    cfg.write_text(text)
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI")}
-    r = subprocess.run([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)],
-                       capture_output=True, text=True, timeout=1200, env=env)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return tmp / "root"
+    def edit(text):
+        text = text.replace("  names: [activelo]\n", f"  names: [{', '.join(NAMES)}]\n")
+        return text.replace("  rounds: 1\n", "  rounds: 2\n  epochs_full: 2\n  eval_budgets_pct: [40, 80]\n")
+
+    root, _, _ = run_tiny_loop(tmp_path_factory.mktemp("protocol"), "protocol", tiny_pool, edit, timeout=1200)
+    return root
 
 
 def _state(root, name):

@@ -5,30 +5,23 @@ SQLite. The pool is the synthetic `tiny` preset (no KITTI needed).
 """
 
 import json
-import os
 import subprocess
 import sys
 
 import pytest
 
-from tests.helpers import TINY_LOOP_CONFIG
+from tests.helpers import run_tiny_loop
 
 pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
 
 @pytest.fixture(scope="module")
 def seeded_run(tiny_pool, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("seeds")
-    text = TINY_LOOP_CONFIG.replace("{experiment}", "seeds").format(root=tmp / "root", catalog=tiny_pool)
-    text = text.replace("  names: [activelo]\n", "  names: [activelo, srl, random]\n  seeds: [0, 1]\n")
-    text += "baselines:\n  methods: [kiss-icp]\n"
-    cfg = tmp / "cfg.yaml"
-    cfg.write_text(text)
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "ACTIVELO_MLFLOW_URI")}
-    r = subprocess.run([sys.executable, "-m", "activelo_dist", "run", "--config", str(cfg)],
-                       capture_output=True, text=True, timeout=900, env=env)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return tmp / "root", cfg, env
+    def edit(text):
+        text = text.replace("  names: [activelo]\n", "  names: [activelo, srl, random]\n  seeds: [0, 1]\n")
+        return text + "baselines:\n  methods: [kiss-icp]\n"
+
+    return run_tiny_loop(tmp_path_factory.mktemp("seeds"), "seeds", tiny_pool, edit)
 
 
 def _state(root, name):

@@ -122,6 +122,7 @@ def test_every_command_accepts_a_sharded_catalog(small_pool, tmp_path):
     assert ensure_pool(run_cfg) == shards  # found, not regenerated
 
 
+@pytest.mark.slow  # end to end: the whole benchmark script over 1000 sequences (~95 s, a sixth of the fast tier)
 @pytest.mark.ray
 def test_pool_scale_benchmark_1e3(tmp_path):
     """The benchmark at N = 10³: every stage runs on the real path and the driver's bookkeeping

@@ -5,7 +5,7 @@ is the ceiling of unsupervised training. For frame pairs of a catalog with groun
 script starts at the true pose, minimises the finest-level training loss over the pose (Gauss-Newton
 on the loss's own terms: nearest target point, point-to-plane residual, Huber, the correspondence
 gate, the planarity weights; re-linearised until the step is below 1e-7 m / 1e-9 rad) and reports
-how far the minimiser lies from the truth, per domain, for:
+how far the minimiser lies from the truth, per domain (or per any catalog column: ``--by scene``), for:
 
 - ``loss``: the training loss as configured (``train.planarity_weighted``,
   ``train.loss_source_points``, ``train.huber_delta_m``, ``train.max_corr_dist_m``);
@@ -15,7 +15,8 @@ how far the minimiser lies from the truth, per domain, for:
     python benchmarks/science/loss_minimum.py --catalog POOL/catalog.parquet --split pool --pairs-per-sequence 2
 
 Preprocessing is the config's (``--set`` overrides it); scans are prepared in memory. Last line: one
-JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` (means) and ``_n``.
+JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` (means) and ``_n`` (``<domain>`` is the ``--by``
+column's value).
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def main() -> None:
     ap.add_argument("--pairs-per-sequence", type=int, default=2)
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", action="append", default=[], help="config override KEY=VALUE")
+    ap.add_argument("--by", default="domain", help="catalog column to group the pairs by (default: domain)")
     args = ap.parse_args()
 
     from activelo_dist.config import LossParams, NetParams, load_config
@@ -85,7 +87,9 @@ def main() -> None:
            and (not args.sequences or r["sequence_id"] in args.sequences)]
     if not ids:
         raise SystemExit(f"{args.catalog}: no sequence matches --split {args.split} --sequences {args.sequences}")
-    domain = {r["sequence_id"]: str(r.get("domain") or "all") for r in rows}
+    if args.by not in cat.column_names:
+        raise SystemExit(f"{args.catalog}: --by {args.by!r} is not a column (columns: {', '.join(cat.column_names)})")
+    domain = {r["sequence_id"]: str(r.get(args.by) or "all") for r in rows}
     pairs = [p for p in training_pairs(cat, ids, 1, args.pairs_per_sequence, cfg.data.point_columns)
              if np.isfinite(np.asarray(p["T_gt"], dtype=float)).all()]
     if not pairs:
@@ -112,7 +116,7 @@ def main() -> None:
             print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
 
     figures: dict[str, float] = {}
-    print(f"{'variant':<20} {'domain':<10} {'pairs':>5} {'dt mean [m]':>12} {'dr mean [deg]':>14} {'dt median':>10} {'dr median':>10}")
+    print(f"{'variant':<20} {args.by:<10} {'pairs':>5} {'dt mean [m]':>12} {'dr mean [deg]':>14} {'dt median':>10} {'dr median':>10}")
     for (name, dom), e in sorted(errs.items()):
         a = np.asarray(e)
         print(f"{name:<20} {dom:<10} {len(a):>5} {a[:, 0].mean():>12.4f} {a[:, 1].mean():>14.4f} "

@@ -89,7 +89,7 @@ def main() -> None:
         raise SystemExit(f"{args.catalog}: no sequence matches --split {args.split} --sequences {args.sequences}")
     if args.by not in cat.column_names:
         raise SystemExit(f"{args.catalog}: --by {args.by!r} is not a column (columns: {', '.join(cat.column_names)})")
-    domain = {r["sequence_id"]: str(r.get(args.by) or "all") for r in rows}
+    group = {r["sequence_id"]: str(r.get(args.by) or "all") for r in rows}
     pairs = [p for p in training_pairs(cat, ids, 1, args.pairs_per_sequence, cfg.data.point_columns)
              if np.isfinite(np.asarray(p["T_gt"], dtype=float)).all()]
     if not pairs:
@@ -111,7 +111,7 @@ def main() -> None:
             src = (strided(s["dense_xyz"], points) if points else s["xyz"]).astype(np.float64)
             tp = t["dense_planarity"].astype(np.float64) if planar else None
             Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate)
-            errs[(name, domain[pr["sequence_id"]])].append(pose_error(Tm, G))
+            errs[(name, group[pr["sequence_id"]])].append(pose_error(Tm, G))
         if (k + 1) % 20 == 0 or k + 1 == len(pairs):
             print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
 

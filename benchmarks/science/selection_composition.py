@@ -25,7 +25,8 @@ import pandas as pd
 sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/
 import harness  # noqa: E402
 
-COMPOSITION = ("open", "urban", "suburban", "snow_rate", "n_dynamic")
+SCENES = ("open", "urban", "suburban")
+COMPOSITION = (*SCENES, "snow_rate", "n_dynamic")
 
 
 def run_states(runs: Path) -> dict[str, dict]:
@@ -56,7 +57,7 @@ def composition_table(states: dict[str, dict], tidy: pd.DataFrame, catalog: pd.D
             rows.append({
                 "run": name, "strategy": st["strategy"], "seed": st["seed"], "budget": int(budget),
                 "n_selected": len(sel),
-                **{k: float((q.scene == k).mean()) for k in ("open", "urban", "suburban")},
+                **{k: float((q.scene == k).mean()) for k in SCENES},
                 "snow_rate": float(q.snow_rate.mean()), "n_dynamic": float(q.n_dynamic.mean()),
                 "t_rel": float(ev.value.mean()),
                 "t_rel_open": float(ev[ev.open].value.mean()),
@@ -80,7 +81,7 @@ def main() -> None:
     if d.empty:
         raise SystemExit(f"no run of {a.runs} has rows in {a.tidy}")
     pool = catalog[catalog.split == "pool"]
-    print("pool: " + ", ".join(f"{k} {float((pool.scene == k).mean()):.2f}" for k in ("open", "urban", "suburban"))
+    print("pool: " + ", ".join(f"{k} {float((pool.scene == k).mean()):.2f}" for k in SCENES)
           + f", snow rate {pool.snow_rate.mean():.2f} mm/h")
     with pd.option_context("display.width", 200):
         print(d.round(3).to_string(index=False))
@@ -95,7 +96,7 @@ def main() -> None:
     figures = {"n_run_budgets": int(len(later))}
     for k in COMPOSITION:
         figures[f"corr_{k}_t_rel"] = round(float(corr.loc[k, "t_rel"]), 3) if np.isfinite(corr.loc[k, "t_rel"]) else None
-    for s, g in d[d.budget > d.budget.min()].groupby("strategy"):
+    for s, g in later.groupby("strategy"):
         figures[f"{s}_open_share"] = round(float(g.open.mean()), 3)
         figures[f"{s}_snow_rate_mm_h"] = round(float(g.snow_rate.mean()), 3)
     figures["pool_open_share"] = round(float((pool.scene == "open").mean()), 3)

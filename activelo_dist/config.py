@@ -216,6 +216,10 @@ class LossParams(Section):
     # the true pose (docs/model.md "Training loss"), so that training longer stops making it worse.
     planarity_weighted: bool = True
     loss_source_points: int = Field(2048, ge=0)
+    # ...and by its source point's planarity too (at the ``loss_source_points``; needs them > 0).
+    # A snowflake or a lone echo of the source has no plane either: in heavy snow over open ground
+    # the sensor-centred clutter pulls the minimum toward zero motion (docs/model.md "Loss").
+    source_planarity_weighted: bool = False
 
 
 class TrainConfig(LossParams):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from activelo_dist.config import LossParams
@@ -89,3 +90,47 @@ def test_strided_spans_the_whole_scan_and_repeats_rows_of_a_short_one():
     a = np.arange(10)[:, None]
     assert strided(a, 4)[:, 0].tolist() == [0, 3, 6, 9]
     assert len(strided(a, 25)) == 25 and set(strided(a, 25)[:, 0]) == set(range(10))
+
+
+def test_source_planarity_weights_count_each_term_by_its_source_point_too():
+    src, tgt, normals, plan = _half_planar_target(seed=5)
+    extra = torch.as_tensor(np.c_[np.random.default_rng(6).uniform(-9, -1, (300, 2)),
+                                  np.random.default_rng(7).uniform(0.01, 0.2, 300)][None], dtype=torch.float32)
+    sp = torch.as_tensor(np.random.default_rng(8).uniform(0.0, 1.0, (1, 300)), dtype=torch.float32)
+    lp = LossParams(planarity_weighted=True, source_planarity_weighted=True)
+    loss, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, lp, src_loss_xyz=extra, src_loss_planarity=sp)
+    # by hand: Huber terms weighted by target planarity x source planarity, a weighted mean
+    r, dist, idx = point_to_plane_terms(extra, tgt, normals, torch.eye(4, dtype=torch.float64)[None], return_index=True)
+    h = torch.where(dist[0] <= lp.max_corr_dist_m, huber(r[0], lp.huber_delta_m),
+                    huber(torch.tensor(lp.max_corr_dist_m), lp.huber_delta_m))
+    w = plan[0, idx[0]] * sp[0]
+    expected = float((w * h).sum() / w.sum())
+    assert abs(float(loss) - expected) < 1e-6
+    # the source weights change the value (the points sit at different heights)
+    target_only, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, LossParams(planarity_weighted=True),
+                                   src_loss_xyz=extra)
+    assert abs(float(target_only) - expected) > 1e-4
+
+
+def test_source_planarity_weights_without_the_source_planarity_is_an_error():
+    src, tgt, normals, plan = _half_planar_target(seed=9)
+    with pytest.raises(ValueError, match="source_planarity_weighted"):
+        odometry_loss(_out(src, tgt, normals, plan), tgt, LossParams(source_planarity_weighted=True))
+
+
+def test_the_pair_loader_carries_the_loss_points_planarity(tmp_path):
+    from activelo_dist.config import NetParams
+    from activelo_dist.model.pairs import PairLoader
+
+    dense = np.random.default_rng(10).uniform(-20, 20, (5000, 3)).astype(np.float32)
+    planarity = np.linspace(0, 1, 5000, dtype=np.float32)
+
+    class _Cache:  # a prepared scan as ScanCache.get returns it
+        def get(self, root, sid, frame):
+            return {"xyz": dense[:512], "normals": np.tile(np.float32([0, 0, 1]), (512, 1)), "dense_xyz": dense,
+                    "dense_normals": np.tile(np.float32([0, 0, 1]), (5000, 1)), "dense_planarity": planarity}
+
+    loader = PairLoader(_Cache(), NetParams(), loss_points=256)
+    b = loader.batch(["r"], ["s"], [1], [0])
+    assert b["src_loss_planarity"].shape == (1, 256)
+    assert np.allclose(b["src_loss_planarity"][0].numpy(), strided(planarity, 256))

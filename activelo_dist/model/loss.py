@@ -120,7 +120,7 @@ def pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> tuple[torch.Tensor, torch
 
 
 def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: torch.Tensor | None = None,
-                  src_loss_xyz: torch.Tensor | None = None):
+                  src_loss_xyz: torch.Tensor | None = None, src_loss_planarity: torch.Tensor | None = None):
     """Total loss (scalar tensor) and detached statistics (floats) for logging.
 
     The residuals are taken against the dense target the net refined against (``out["tgt_dense_xyz"]``,
@@ -128,8 +128,16 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
     (points of the whole source scan, ``PairLoader(loss_points=…)``) when given, else at each level's
     own source points. ``params.planarity_weighted``: each point's term is weighted by the planarity
     of its nearest target point (``out["tgt_dense_planarity"]``, where the target has one), a weighted
-    mean per pair.
+    mean per pair. ``params.source_planarity_weighted``: each term also counts with the planarity of
+    its source point (``src_loss_planarity [B, n]``, the planarity of ``src_loss_xyz``; an error
+    without it).
     """
+    src_plan = None
+    if params.source_planarity_weighted:
+        if src_loss_xyz is None or src_loss_planarity is None:
+            raise ValueError("train.source_planarity_weighted needs the source points' planarity "
+                             "(train.loss_source_points > 0 and scans preprocessed with planarity)")
+        src_plan = src_loss_planarity.float().detach()
     if out.get("tgt_dense_xyz") is not None:
         tgt_xyz, tgt_normals, trees = out["tgt_dense_xyz"], out["tgt_dense_normals"], out.get("tgt_trees")
         tgt_plan = out.get("tgt_dense_planarity") if params.planarity_weighted else None
@@ -146,10 +154,12 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
         r, dist, idx = point_to_plane_terms(pts, tgt_xyz, tgt_normals, T_l, trees, return_index=True)
         # Trimmed Huber: points without a target within max_corr_dist cost a constant.
         h = torch.where(dist <= params.max_corr_dist_m, huber(r, params.huber_delta_m), cap.to(r))
-        if tgt_plan is None:
+        if tgt_plan is None and src_plan is None:
             lvl_loss = h.mean()
         else:  # the nearest target point's planarity (no gradient: it only says how much a term counts)
-            w = torch.gather(tgt_plan.float(), 1, idx).detach()
+            w = torch.ones_like(h) if tgt_plan is None else torch.gather(tgt_plan.float(), 1, idx).detach()
+            if src_plan is not None:
+                w = w * src_plan
             lvl_loss = ((w * h).sum(1) / w.sum(1).clamp_min(1e-6)).mean()
         lam = params.level_decay ** (L - 1 - lvl)
         total = total + lam * lvl_loss

@@ -181,6 +181,9 @@ class PairLoader:
         out.update(dense_batch(tgt, device))
         if self.loss_points > 0 and all("dense_xyz" in x for x in src):
             out["src_loss_xyz"] = torch.from_numpy(np.stack([strided(x["dense_xyz"], self.loss_points) for x in src])).to(device)
+            if all("dense_planarity" in x for x in src):  # the same points' planarity (invariant under motion)
+                out["src_loss_planarity"] = torch.from_numpy(
+                    np.stack([strided(x["dense_planarity"], self.loss_points) for x in src])).to(device)
         if all("planarity" in x for x in src):
             out["src_planarity"] = torch.from_numpy(np.stack([x["planarity"] for x in src])).to(device)
         if T_gt is not None:

@@ -85,7 +85,8 @@ def train_step(model, optimizer, batch: dict, lp: LossParams, aug: dict | None =
                 T0 = forward_batch(model, batch)["T"]
             T_init = perturb(T0, rng, aug.get("init_perturb_m", 0.1), aug.get("init_perturb_deg", 0.5))
     out = forward_batch(model, batch, T_init)
-    loss, stats = odometry_loss(out, batch["tgt_xyz"], lp, batch.get("T_gt"), batch.get("src_loss_xyz"))
+    loss, stats = odometry_loss(out, batch["tgt_xyz"], lp, batch.get("T_gt"), batch.get("src_loss_xyz"),
+                                batch.get("src_loss_planarity"))
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()

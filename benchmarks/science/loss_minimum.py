@@ -5,17 +5,19 @@ is the ceiling of unsupervised training. For frame pairs of a catalog with groun
 script starts at the true pose, minimises the finest-level training loss over the pose (Gauss-Newton
 on the loss's own terms: nearest target point, point-to-plane residual, Huber, the correspondence
 gate, the planarity weights; re-linearised until the step is below 1e-7 m / 1e-9 rad) and reports
-how far the minimiser lies from the truth, per domain (or per any catalog column: ``--by scene``), for:
+how far the minimiser lies from the truth (and its error along the true motion, as a share of the
+motion: ``along``, negative where the loss shrinks the motion), per domain (or per any catalog column: ``--by scene``), for:
 
 - ``loss``: the training loss as configured (``train.planarity_weighted``,
-  ``train.loss_source_points``, ``train.huber_delta_m``, ``train.max_corr_dist_m``);
+  ``train.source_planarity_weighted``, ``train.loss_source_points``, ``train.huber_delta_m``,
+  ``train.max_corr_dist_m``);
 - ``unweighted_sample``: the loss before (every term counts alike, at the net's own 512-point
   sample, Huber 0.1 m), on the same pairs.
 
     python benchmarks/science/loss_minimum.py --catalog POOL/catalog.parquet --split pool --pairs-per-sequence 2
 
 Preprocessing is the config's (``--set`` overrides it); scans are prepared in memory. Last line: one
-JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` (means) and ``_n`` (``<domain>`` is the ``--by``
+JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` / ``_along_pct`` (means) and ``_n`` (``<domain>`` is the ``--by``
 column's value).
 """
 
@@ -37,8 +39,9 @@ def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp: np.ndarray | None,
-             delta: float, gate: float, iters: int = 50) -> np.ndarray:
-    """The pose near ``T`` that minimises the Huber point-to-plane loss of ``src`` against the target."""
+             delta: float, gate: float, iters: int = 50, sp: np.ndarray | None = None) -> np.ndarray:
+    """The pose near ``T`` that minimises the Huber point-to-plane loss of ``src`` against the target
+    (``tp``: the target points' planarity weights; ``sp``: the source points' own)."""
     import torch
 
     from activelo_dist.model.solver import solve_point_to_plane
@@ -51,11 +54,19 @@ def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarra
         w = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-12)) * (d <= gate)
         if tp is not None:
             w = w * tp[i]
+        if sp is not None:
+            w = w * sp
         dT = solve_point_to_plane(*(torch.from_numpy(a[None]) for a in (p, tq[i], tn[i], w)))[0].numpy()
         T = dT @ T
         if np.linalg.norm(dT[:3, 3]) < 1e-7 and np.abs(dT[:3, :3] - np.eye(3)).max() < 1e-9:
             break
     return T
+
+
+def along_motion(T: np.ndarray, G: np.ndarray) -> float:
+    """The translation error along the true motion, as a share of it (negative: the motion shrinks)."""
+    t = G[:3, 3]
+    return float((T[:3, 3] - t) @ t / max(float(t @ t), 1e-12))
 
 
 def pose_error(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
@@ -73,6 +84,9 @@ def main() -> None:
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", action="append", default=[], help="config override KEY=VALUE")
     ap.add_argument("--by", default="domain", help="catalog column to group the pairs by (default: domain)")
+    ap.add_argument("--points", choices=("all", "ground", "above-ground"), default="all",
+                    help="the source points whose terms count: all, the ground only (below the scan's 5th "
+                         "height percentile + 0.3 m) or everything above it")
     args = ap.parse_args()
 
     from activelo_dist.config import LossParams, NetParams, load_config
@@ -98,31 +112,39 @@ def main() -> None:
                         NetParams(), 4096)
     lp = LossParams.of(cfg.train)
     variants = {
-        "loss": (lp.planarity_weighted, lp.loss_source_points, lp.huber_delta_m, lp.max_corr_dist_m),
-        "unweighted_sample": (False, 0, 0.1, lp.max_corr_dist_m),
+        "loss": (lp.planarity_weighted, lp.loss_source_points, lp.huber_delta_m, lp.max_corr_dist_m,
+                 lp.source_planarity_weighted),
+        "unweighted_sample": (False, 0, 0.1, lp.max_corr_dist_m, False),
     }
-    errs: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
+    errs: dict[tuple[str, str], list[tuple[float, float, float]]] = defaultdict(list)
     for k, pr in enumerate(pairs):
         s = loader.scan(pr["root"], pr["sequence_id"], pr["frame_src"])
         t = loader.scan(pr["root"], pr["sequence_id"], pr["frame_tgt"])
         G = np.asarray(pr["T_gt"], dtype=np.float64).reshape(4, 4)
         tq, tn = t["dense_xyz"].astype(np.float64), t["dense_normals"].astype(np.float64)
-        for name, (planar, points, delta, gate) in variants.items():
+        for name, (planar, points, delta, gate, src_planar) in variants.items():
             src = (strided(s["dense_xyz"], points) if points else s["xyz"]).astype(np.float64)
             tp = t["dense_planarity"].astype(np.float64) if planar else None
-            Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate)
-            errs[(name, group[pr["sequence_id"]])].append(pose_error(Tm, G))
+            sp = strided(s["dense_planarity"], points).astype(np.float64) if src_planar and points else None
+            if args.points != "all":
+                ground = src[:, 2] < np.quantile(src[:, 2], 0.05) + 0.3
+                keep = ground if args.points == "ground" else ~ground
+                src, sp = src[keep], (None if sp is None else sp[keep])
+            Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate, sp=sp)
+            errs[(name, group[pr["sequence_id"]])].append((*pose_error(Tm, G), along_motion(Tm, G)))
         if (k + 1) % 20 == 0 or k + 1 == len(pairs):
             print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
 
     figures: dict[str, float] = {}
-    print(f"{'variant':<20} {args.by:<10} {'pairs':>5} {'dt mean [m]':>12} {'dr mean [deg]':>14} {'dt median':>10} {'dr median':>10}")
+    print(f"{'variant':<20} {args.by:<10} {'pairs':>5} {'dt mean [m]':>12} {'dr mean [deg]':>14} {'dt median':>10} "
+          f"{'dr median':>10} {'along [%]':>10}")
     for (name, dom), e in sorted(errs.items()):
         a = np.asarray(e)
         print(f"{name:<20} {dom:<10} {len(a):>5} {a[:, 0].mean():>12.4f} {a[:, 1].mean():>14.4f} "
-              f"{np.median(a[:, 0]):>10.4f} {np.median(a[:, 1]):>10.4f}")
+              f"{np.median(a[:, 0]):>10.4f} {np.median(a[:, 1]):>10.4f} {100 * a[:, 2].mean():>10.3f}")
         figures[f"{name}_{dom}_dt_m"] = round(float(a[:, 0].mean()), 5)
         figures[f"{name}_{dom}_dr_deg"] = round(float(a[:, 1].mean()), 5)
+        figures[f"{name}_{dom}_along_pct"] = round(float(100 * a[:, 2].mean()), 4)
         figures[f"{name}_{dom}_n"] = len(a)
     harness.report(figures)
 

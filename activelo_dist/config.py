@@ -216,10 +216,11 @@ class LossParams(Section):
     # the true pose (docs/model.md "Training loss"), so that training longer stops making it worse.
     planarity_weighted: bool = True
     loss_source_points: int = Field(2048, ge=0)
-    # ...and by its source point's planarity too (at the ``loss_source_points``; needs them > 0).
-    # A snowflake or a lone echo of the source has no plane either: in heavy snow over open ground
-    # the sensor-centred clutter pulls the minimum toward zero motion (docs/model.md "Loss").
-    source_planarity_weighted: bool = False
+    # ...and by its source point's planarity too (at the ``loss_source_points``). A snowflake or a
+    # lone echo of the source defines no plane either: in heavy snow over open ground the
+    # sensor-centred clutter pulls the minimum toward zero motion; with the source weights the
+    # full pool trains a net that drifts 0.43 % on val instead of 0.62 % (docs/model.md "Loss").
+    source_planarity_weighted: bool = True
 
 
 class TrainConfig(LossParams):

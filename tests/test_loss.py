@@ -61,7 +61,7 @@ def test_loss_points_replace_each_levels_sample_and_carry_the_gradient():
     T = torch.eye(4, dtype=torch.float64)[None].requires_grad_(True)
     out = _out(src, tgt, normals, plan)
     out["levels"] = [T]
-    lp = LossParams(planarity_weighted=True, max_corr_dist_m=2.0)
+    lp = LossParams(planarity_weighted=True, max_corr_dist_m=2.0, source_planarity_weighted=False)
     loss, _ = odometry_loss(out, tgt, lp, src_loss_xyz=extra)
     # every extra point sits 0.5 m above the plane: Huber(0.5) each
     assert abs(float(loss.detach()) - float(huber(torch.tensor(0.5), lp.huber_delta_m))) < 1e-5
@@ -107,15 +107,21 @@ def test_source_planarity_weights_count_each_term_by_its_source_point_too():
     expected = float((w * h).sum() / w.sum())
     assert abs(float(loss) - expected) < 1e-6
     # the source weights change the value (the points sit at different heights)
-    target_only, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, LossParams(planarity_weighted=True),
-                                   src_loss_xyz=extra)
+    target_only, _ = odometry_loss(_out(src, tgt, normals, plan), tgt,
+                                   LossParams(planarity_weighted=True, source_planarity_weighted=False), src_loss_xyz=extra)
     assert abs(float(target_only) - expected) > 1e-4
 
 
-def test_source_planarity_weights_without_the_source_planarity_is_an_error():
+def test_source_planarity_weights_need_the_loss_points_planarity_and_skip_the_levels_own_samples():
     src, tgt, normals, plan = _half_planar_target(seed=9)
+    extra = src[:, :100].clone()
+    lp = LossParams(source_planarity_weighted=True)
     with pytest.raises(ValueError, match="source_planarity_weighted"):
-        odometry_loss(_out(src, tgt, normals, plan), tgt, LossParams(source_planarity_weighted=True))
+        odometry_loss(_out(src, tgt, normals, plan), tgt, lp, src_loss_xyz=extra)
+    # without loss points the levels' own samples count by their target points only
+    with_src, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, lp)
+    target_only, _ = odometry_loss(_out(src, tgt, normals, plan), tgt, LossParams(source_planarity_weighted=False))
+    assert float(with_src) == float(target_only)
 
 
 def test_the_pair_loader_carries_the_loss_points_planarity(tmp_path):

@@ -128,15 +128,15 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
     (points of the whole source scan, ``PairLoader(loss_points=…)``) when given, else at each level's
     own source points. ``params.planarity_weighted``: each point's term is weighted by the planarity
     of its nearest target point (``out["tgt_dense_planarity"]``, where the target has one), a weighted
-    mean per pair. ``params.source_planarity_weighted``: each term also counts with the planarity of
-    its source point (``src_loss_planarity [B, n]``, the planarity of ``src_loss_xyz``; an error
-    without it).
+    mean per pair. ``params.source_planarity_weighted``: at the ``src_loss_xyz`` each term also
+    counts with the planarity of its source point (``src_loss_planarity [B, n]``; an error without
+    it); the levels' own samples (no ``src_loss_xyz``) keep the target weights only.
     """
     src_plan = None
-    if params.source_planarity_weighted:
-        if src_loss_xyz is None or src_loss_planarity is None:
-            raise ValueError("train.source_planarity_weighted needs the source points' planarity "
-                             "(train.loss_source_points > 0 and scans preprocessed with planarity)")
+    if params.source_planarity_weighted and src_loss_xyz is not None:
+        if src_loss_planarity is None or src_loss_planarity.shape != src_loss_xyz.shape[:2]:
+            raise ValueError("train.source_planarity_weighted: the loss's source points came without their "
+                             "planarity (src_loss_planarity [B, n]); scans prepared without a dense planarity?")
         src_plan = src_loss_planarity.float().detach()
     if out.get("tgt_dense_xyz") is not None:
         tgt_xyz, tgt_normals, trees = out["tgt_dense_xyz"], out["tgt_dense_normals"], out.get("tgt_trees")

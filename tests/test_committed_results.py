@@ -35,3 +35,25 @@ def test_committed_runs_are_read_and_give_the_committed_primary_endpoint(runs, t
     assert an["primary"]["seeds"] == committed["primary"]["seeds"]
     assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(an["primary"]["d"], committed["primary"]["d"], strict=True))
     assert an["primary"]["decided"] is False  # n < 6: the plan cannot decide, and says so
+
+
+def test_the_restart_on_the_source_weights_is_read_and_gives_its_committed_oracle_comparison():
+    """The first piece on the loss with the source weights (docs/results/source-weights/): random and
+    the oracle, seed 0, at every budget; its oracle − random d is what its table.json reports."""
+    base = RESULTS / "source-weights"
+    recs = read_run_folders(base / "runs")
+    assert {r.key() for r in recs} == {("random", 0), ("oracle", 0)}
+    for r in recs:
+        assert {row["budget"] for row in r.rows} == {9, 23, 38, 52}, r.run
+    cfg = load_config(REPO / "configs" / "benchmark.yaml")
+    an = analysis(tidy_rows(recs), cfg.compare)
+    committed = json.loads((base / "table.json").read_text())["analysis"]
+
+    def oracle(a):
+        return next(c for c in a["secondary"] if c["a"] == "oracle" and c["b"] == "random")
+
+    mine, theirs = oracle(an), oracle(committed)
+    assert mine["seeds"] == theirs["seeds"] == [0]
+    assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
+    assert mine["d"][0] > 0  # the oracle trails random on this seed (docs/results.md "Piece 5")
+    assert mine["decided"] is False

@@ -217,9 +217,9 @@ class LossParams(Section):
     planarity_weighted: bool = True
     loss_source_points: int = Field(2048, ge=0)
     # ...and by its source point's planarity too (at the ``loss_source_points``). A snowflake or a
-    # lone echo of the source defines no plane either: in heavy snow over open ground the
-    # sensor-centred clutter pulls the minimum toward zero motion; with the source weights the
-    # full pool trains a net that drifts 0.43 % on val instead of 0.62 % (docs/model.md "Loss").
+    # lone echo of the source defines no plane either; with the source weights the loss's minimum
+    # lies closer to the true pose in every scene type, and the full pool trains a net that drifts
+    # 0.43 % on val instead of 0.62 % (docs/model.md "Loss").
     source_planarity_weighted: bool = True
 
 

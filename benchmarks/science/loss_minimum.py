@@ -63,6 +63,25 @@ def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarra
     return T
 
 
+def without_label(root: str, sequence_id: str, frame: int, label: int, cfg) -> dict:
+    """A scan prepared (in memory) from its raw points minus those of ``label``, with its dense k-d tree."""
+    from scipy.spatial import cKDTree
+
+    from activelo_dist.data.kitti import read_scan
+    from activelo_dist.data.preprocess import preprocess_params, preprocess_scan
+
+    seq = Path(root) / "sequences" / sequence_id
+    pts = read_scan(seq / "velodyne" / f"{frame:06d}.bin", cfg.data.point_columns)
+    lab_file = seq / "labels" / f"{frame:06d}.label"
+    if not lab_file.is_file():
+        raise SystemExit(f"{lab_file}: no labels for --drop-label")
+    lab = np.fromfile(lab_file, dtype=np.uint32) & 0xFFFF
+    if len(lab) != len(pts):
+        raise SystemExit(f"{lab_file}: {len(lab)} labels for {len(pts)} points")
+    out = preprocess_scan(pts[lab != label], **preprocess_params(cfg.preprocessing).model_dump())
+    return {**out, "tree": cKDTree(out["dense_xyz"])}
+
+
 def along_motion(T: np.ndarray, G: np.ndarray) -> float:
     """The translation error along the true motion, as a share of it (negative: the motion shrinks)."""
     t = G[:3, 3]
@@ -84,6 +103,9 @@ def main() -> None:
     ap.add_argument("--config", default=None)
     ap.add_argument("--set", action="append", default=[], help="config override KEY=VALUE")
     ap.add_argument("--by", default="domain", help="catalog column to group the pairs by (default: domain)")
+    ap.add_argument("--drop-label", type=int, default=None,
+                    help="prepare the scans without the raw points of this semantic label (the sequence's "
+                         "labels/<frame>.label, SemanticKITTI layout; 110 = falling snow), both source and target")
     ap.add_argument("--points", choices=("all", "ground", "above-ground"), default="all",
                     help="the source points whose terms count: all, the ground only (below the scan's 5th "
                          "height percentile + 0.3 m) or everything above it")
@@ -118,8 +140,12 @@ def main() -> None:
     }
     errs: dict[tuple[str, str], list[tuple[float, float, float]]] = defaultdict(list)
     for k, pr in enumerate(pairs):
-        s = loader.scan(pr["root"], pr["sequence_id"], pr["frame_src"])
-        t = loader.scan(pr["root"], pr["sequence_id"], pr["frame_tgt"])
+        if args.drop_label is None:
+            s = loader.scan(pr["root"], pr["sequence_id"], pr["frame_src"])
+            t = loader.scan(pr["root"], pr["sequence_id"], pr["frame_tgt"])
+        else:
+            s, t = (without_label(pr["root"], pr["sequence_id"], f, args.drop_label, cfg)
+                    for f in (pr["frame_src"], pr["frame_tgt"]))
         G = np.asarray(pr["T_gt"], dtype=np.float64).reshape(4, 4)
         tq, tn = t["dense_xyz"].astype(np.float64), t["dense_normals"].astype(np.float64)
         for name, (planar, points, delta, gate, src_planar) in variants.items():

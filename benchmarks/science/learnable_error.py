@@ -40,23 +40,21 @@ from loss_minimum import minimise, pose_error  # noqa: E402
 
 def huber_loss(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp, delta: float, gate: float,
                sp=None) -> float:
-    """The mean Huber point-to-plane loss of ``src`` moved by ``T`` (gated points cost the constant)."""
+    """The mean Huber point-to-plane loss of ``src`` moved by ``T`` (gated points cost the constant),
+    weighted as the training loss weights it."""
+    import torch
+
+    from activelo_dist.model.loss import huber
+
     p = src @ T[:3, :3].T + T[:3, 3]
     d, i = tree.query(p)
     r = np.abs(((p - tq[i]) * tn[i]).sum(1))
-    def hub(x):
-        return np.where(x <= delta, 0.5 * x**2 / delta, x - 0.5 * delta)  # model/loss.huber
-
-    h = np.where(d <= gate, hub(r), hub(np.asarray(gate)))  # the training loss's constant beyond the gate
+    r = np.where(d <= gate, r, gate)  # beyond the gate: the loss's constant, Huber(gate)
+    h = huber(torch.from_numpy(r), delta).numpy()
     w = tp[i] if tp is not None else np.ones(len(p))
     if sp is not None:
         w = w * sp
     return float((w * h).sum() / max(w.sum(), 1e-12))
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    return float(np.corrcoef(ra, rb)[0, 1])
 
 
 def main() -> None:
@@ -134,11 +132,13 @@ def main() -> None:
         print(f"top {args.top} by {name} ({key}): " + ", ".join(f"{r['sequence_id']}[{r['group']}]" for r in top))
         for g in groups:
             figures[f"top{args.top}_{name}_{g}_share"] = round(sum(r["group"] == g for r in top) / len(top), 3)
+    from scipy.stats import spearmanr
+
     vals = {name: np.asarray([r[key] for r in table]) for name, key in keys.items()}
     names = list(keys)
     for i, x in enumerate(names):
         for y in names[i + 1:]:
-            figures[f"spearman_{x}_{y}"] = round(spearman(vals[x], vals[y]), 3)
+            figures[f"spearman_{x}_{y}"] = round(float(spearmanr(vals[x], vals[y])[0]), 3)
     for g in groups:
         mine = [r for r in table if r["group"] == g]
         for key in ("e_pred_m", "e_min_m", "gap_m", "learnable_m"):

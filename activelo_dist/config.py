@@ -221,6 +221,13 @@ class LossParams(Section):
     # lies closer to the true pose in every scene type, and the full pool trains a net that drifts
     # 0.43 % on val instead of 0.62 % (docs/model.md "Loss").
     source_planarity_weighted: bool = True
+    # A redescending cost: each term is s * H / (s + H), H its Huber cost and s =
+    # ``redescend_scale_m`` (0 = off, plain Huber); it saturates at s (model/loss.robust_term). A
+    # vehicle driving with the ego vehicle looks static from it, so under the true pose its points
+    # lie ~ one frame's motion off their planes; the Huber's constant pull from them shrinks the
+    # loss's minimum in open scenes with traffic (docs/model.md "Loss"). Redescending, their pull
+    # fades with the residual while the static structure's small residuals still count.
+    redescend_scale_m: float = Field(0.0, ge=0)
 
 
 class TrainConfig(LossParams):

@@ -8,7 +8,7 @@ import torch
 
 from activelo_dist.config import LossParams
 from activelo_dist.model.augment import augment_source
-from activelo_dist.model.loss import huber, odometry_loss, point_to_plane_terms
+from activelo_dist.model.loss import huber, odometry_loss, point_to_plane_terms, robust_term
 from activelo_dist.model.pairs import strided
 from activelo_dist.model.solver import transform
 
@@ -140,3 +140,43 @@ def test_the_pair_loader_carries_the_loss_points_planarity(tmp_path):
     b = loader.batch(["r"], ["s"], [1], [0])
     assert b["src_loss_planarity"].shape == (1, 256)
     assert np.allclose(b["src_loss_planarity"][0].numpy(), strided(planarity, 256))
+
+
+def test_robust_term_is_the_huber_without_redescend_and_saturates_with_it():
+    r = torch.linspace(0.0, 3.0, 301)
+    assert torch.equal(robust_term(r, 0.05, 0.0), huber(r, 0.05))
+    rd = robust_term(r, 0.05, 0.1)
+    assert bool((rd[1:] > rd[:-1]).all())  # monotone: a larger residual never costs less
+    assert float(rd.max()) < 0.1  # saturates at the scale
+    small = r < 0.01
+    assert torch.allclose(rd[small], huber(r[small], 0.05), rtol=0.1, atol=1e-6)  # ~ the Huber near 0
+
+
+def _wall_with_a_vehicle():
+    """A wall (the plane x = 0, normal +x) and source points on it, plus a cluster 1 m in front of the
+    wall (a vehicle that moved with the sensor: residual 1 m under the true pose, the identity)."""
+    rng = np.random.default_rng(5)
+    tgt = np.c_[np.zeros(3000), rng.uniform(-10, 10, 3000), rng.uniform(0, 3, 3000)]
+    normals = np.tile([1.0, 0.0, 0.0], (3000, 1))
+    static = np.c_[np.zeros(400), rng.uniform(-9, 9, 400), rng.uniform(0.2, 2.8, 400)]
+    vehicle = np.c_[np.ones(100), rng.uniform(-1, 1, 100), rng.uniform(0.5, 1.5, 100)]
+    f = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
+    return f(np.r_[static, vehicle]), f(tgt), f(normals), torch.ones(1, 3000)
+
+
+@pytest.mark.parametrize("redescend", [0.0, 0.1])
+def test_the_redescending_loss_lets_the_static_structure_hold_the_true_pose(redescend):
+    src, tgt, normals, plan = _wall_with_a_vehicle()
+    T = torch.eye(4, dtype=torch.float64)[None].requires_grad_(True)
+    out = _out(src, tgt, normals, plan)
+    out["levels"] = [T]
+    lp = LossParams(planarity_weighted=True, max_corr_dist_m=2.0, source_planarity_weighted=False,
+                    redescend_scale_m=redescend)
+    loss, _ = odometry_loss(out, tgt, lp)
+    loss.backward()
+    pull = float(T.grad[0, 0, 3])  # d loss / d x at the true pose: the vehicle's pull (the wall's is 0)
+    # the Huber's pull: 100 of 500 terms at slope 1 / 0.05 m -> dL/dx = (100 / 500) * 1
+    if redescend == 0.0:
+        assert pull == pytest.approx(0.2, rel=0.02)
+    else:  # slope s^2 / (s + H)^2 of it at H = 0.975 m: < 1 % of the Huber's
+        assert 0 < pull < 0.002

@@ -109,6 +109,17 @@ def huber(r: torch.Tensor, delta: float) -> torch.Tensor:
     return torch.where(a <= delta, 0.5 * a * a / delta, a - 0.5 * delta)
 
 
+def robust_term(r: torch.Tensor, delta: float, redescend_m: float = 0.0) -> torch.Tensor:
+    """One residual's cost: ``H = Huber(r, delta)``, or ``s * H / (s + H)`` when ``redescend_m = s > 0``.
+
+    The second is monotone, equals ``H`` for ``H << s`` and saturates at ``s``: its pull on the pose,
+    ``H' * s^2 / (s + H)^2``, fades like ``1 / r^2`` beyond ~``s`` instead of staying constant."""
+    h = huber(r, delta)
+    if redescend_m > 0:
+        h = redescend_m * h / (redescend_m + h)
+    return h
+
+
 def pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(translation error m [B], rotation error rad [B])`` of ``T`` against ``T_gt``."""
     T = T.double()
@@ -147,13 +158,14 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
         trees = build_trees(tgt_xyz)
     L = len(out["levels"])
     total = torch.zeros((), dtype=torch.float32, device=tgt_xyz.device)
-    cap = huber(torch.tensor(params.max_corr_dist_m), params.huber_delta_m)
+    cap = robust_term(torch.tensor(params.max_corr_dist_m), params.huber_delta_m, params.redescend_scale_m)
     stats: dict[str, float] = {}
     for lvl, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"], strict=True)):
         pts = src_l if src_loss_xyz is None else src_loss_xyz
         r, dist, idx = point_to_plane_terms(pts, tgt_xyz, tgt_normals, T_l, trees, return_index=True)
         # Trimmed Huber: points without a target within max_corr_dist cost a constant.
-        h = torch.where(dist <= params.max_corr_dist_m, huber(r, params.huber_delta_m), cap.to(r))
+        h = torch.where(dist <= params.max_corr_dist_m,
+                        robust_term(r, params.huber_delta_m, params.redescend_scale_m), cap.to(r))
         if tgt_plan is None and src_plan is None:
             lvl_loss = h.mean()
         else:  # the nearest target point's planarity (no gradient: it only says how much a term counts)

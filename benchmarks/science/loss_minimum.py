@@ -6,18 +6,19 @@ script starts at the true pose, minimises the finest-level training loss over th
 on the loss's own terms: nearest target point, point-to-plane residual, Huber, the correspondence
 gate, the planarity weights; re-linearised until the step is below 1e-7 m / 1e-9 rad) and reports
 how far the minimiser lies from the truth (and its error along the true motion, as a share of the
-motion: ``along``, negative where the loss shrinks the motion), per domain (or per any catalog column: ``--by scene``), for:
+motion: ``along``, negative where the loss shrinks the motion; and its signed ``pitch``, the rotation
+error about the sensor's lateral axis), per domain (or per any catalog column: ``--by scene``), for:
 
 - ``loss``: the training loss as configured (``train.planarity_weighted``,
   ``train.source_planarity_weighted``, ``train.loss_source_points``, ``train.huber_delta_m``,
-  ``train.max_corr_dist_m``);
+  ``train.max_corr_dist_m``, ``train.redescend_scale_m``);
 - ``unweighted_sample``: the loss before (every term counts alike, at the net's own 512-point
   sample, Huber 0.1 m), on the same pairs.
 
     python benchmarks/science/loss_minimum.py --catalog POOL/catalog.parquet --split pool --pairs-per-sequence 2
 
 Preprocessing is the config's (``--set`` overrides it); scans are prepared in memory. Last line: one
-JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` / ``_along_pct`` (means) and ``_n`` (``<domain>`` is the ``--by``
+JSON object, ``<variant>_<domain>_dt_m`` / ``_dr_deg`` / ``_along_pct`` / ``_pitch_mdeg`` (means) and ``_n`` (``<domain>`` is the ``--by``
 column's value).
 """
 
@@ -39,9 +40,11 @@ def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp: np.ndarray | None,
-             delta: float, gate: float, iters: int = 50, sp: np.ndarray | None = None) -> np.ndarray:
+             delta: float, gate: float, iters: int = 50, sp: np.ndarray | None = None,
+             redescend: float = 0.0) -> np.ndarray:
     """The pose near ``T`` that minimises the Huber point-to-plane loss of ``src`` against the target
-    (``tp``: the target points' planarity weights; ``sp``: the source points' own)."""
+    (``tp``: the target points' planarity weights; ``sp``: the source points' own; ``redescend``: the
+    loss's ``s * H / (s + H)`` of the Huber cost ``H``, model/loss.robust_term)."""
     import torch
 
     from activelo_dist.model.solver import solve_point_to_plane
@@ -52,6 +55,9 @@ def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarra
         r = np.abs(((p - tq[i]) * tn[i]).sum(1))
         # IRLS weights of the Huber loss, the gate (a constant beyond it: no gradient) and the planarity
         w = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-12)) * (d <= gate)
+        if redescend > 0:  # d/dH of s H / (s + H) = s^2 / (s + H)^2
+            H = np.where(r <= delta, 0.5 * r * r / delta, r - 0.5 * delta)
+            w = w * (redescend / (redescend + H)) ** 2
         if tp is not None:
             w = w * tp[i]
         if sp is not None:
@@ -86,6 +92,13 @@ def along_motion(T: np.ndarray, G: np.ndarray) -> float:
     """The translation error along the true motion, as a share of it (negative: the motion shrinks)."""
     t = G[:3, 3]
     return float((T[:3, 3] - t) @ t / max(float(t @ t), 1e-12))
+
+
+def pitch_error(T: np.ndarray, G: np.ndarray) -> float:
+    """The signed rotation error about the sensor's lateral axis (y), degrees."""
+    from scipy.spatial.transform import Rotation
+
+    return float(np.degrees(Rotation.from_matrix((np.linalg.inv(G) @ T)[:3, :3]).as_rotvec()[1]))
 
 
 def pose_error(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
@@ -135,8 +148,8 @@ def main() -> None:
     lp = LossParams.of(cfg.train)
     variants = {
         "loss": (lp.planarity_weighted, lp.loss_source_points, lp.huber_delta_m, lp.max_corr_dist_m,
-                 lp.source_planarity_weighted),
-        "unweighted_sample": (False, 0, 0.1, lp.max_corr_dist_m, False),
+                 lp.source_planarity_weighted, lp.redescend_scale_m),
+        "unweighted_sample": (False, 0, 0.1, lp.max_corr_dist_m, False, 0.0),
     }
     errs: dict[tuple[str, str], list[tuple[float, float, float]]] = defaultdict(list)
     for k, pr in enumerate(pairs):
@@ -148,7 +161,7 @@ def main() -> None:
                     for f in (pr["frame_src"], pr["frame_tgt"]))
         G = np.asarray(pr["T_gt"], dtype=np.float64).reshape(4, 4)
         tq, tn = t["dense_xyz"].astype(np.float64), t["dense_normals"].astype(np.float64)
-        for name, (planar, points, delta, gate, src_planar) in variants.items():
+        for name, (planar, points, delta, gate, src_planar, redescend) in variants.items():
             src = (strided(s["dense_xyz"], points) if points else s["xyz"]).astype(np.float64)
             tp = t["dense_planarity"].astype(np.float64) if planar else None
             sp = strided(s["dense_planarity"], points).astype(np.float64) if src_planar and points else None
@@ -156,21 +169,22 @@ def main() -> None:
                 ground = src[:, 2] < np.quantile(src[:, 2], 0.05) + 0.3
                 keep = ground if args.points == "ground" else ~ground
                 src, sp = src[keep], (None if sp is None else sp[keep])
-            Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate, sp=sp)
-            errs[(name, group[pr["sequence_id"]])].append((*pose_error(Tm, G), along_motion(Tm, G)))
+            Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate, sp=sp, redescend=redescend)
+            errs[(name, group[pr["sequence_id"]])].append((*pose_error(Tm, G), along_motion(Tm, G), pitch_error(Tm, G)))
         if (k + 1) % 20 == 0 or k + 1 == len(pairs):
             print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
 
     figures: dict[str, float] = {}
     print(f"{'variant':<20} {args.by:<10} {'pairs':>5} {'dt mean [m]':>12} {'dr mean [deg]':>14} {'dt median':>10} "
-          f"{'dr median':>10} {'along [%]':>10}")
+          f"{'dr median':>10} {'along [%]':>10} {'pitch [mdeg]':>13}")
     for (name, dom), e in sorted(errs.items()):
         a = np.asarray(e)
         print(f"{name:<20} {dom:<10} {len(a):>5} {a[:, 0].mean():>12.4f} {a[:, 1].mean():>14.4f} "
-              f"{np.median(a[:, 0]):>10.4f} {np.median(a[:, 1]):>10.4f} {100 * a[:, 2].mean():>10.3f}")
+              f"{np.median(a[:, 0]):>10.4f} {np.median(a[:, 1]):>10.4f} {100 * a[:, 2].mean():>10.3f} {1000 * a[:, 3].mean():>13.2f}")
         figures[f"{name}_{dom}_dt_m"] = round(float(a[:, 0].mean()), 5)
         figures[f"{name}_{dom}_dr_deg"] = round(float(a[:, 1].mean()), 5)
         figures[f"{name}_{dom}_along_pct"] = round(float(100 * a[:, 2].mean()), 4)
+        figures[f"{name}_{dom}_pitch_mdeg"] = round(float(1000 * a[:, 3].mean()), 3)
         figures[f"{name}_{dom}_n"] = len(a)
     harness.report(figures)
 

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+import yaml
 
 from activelo_dist.config import load_config
 from activelo_dist.pipeline.results import read_run_folders, tidy_rows
@@ -56,4 +57,28 @@ def test_the_restart_on_the_source_weights_is_read_and_gives_its_committed_oracl
     assert mine["seeds"] == theirs["seeds"] == [0]
     assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
     assert mine["d"][0] > 0  # the oracle trails random on this seed (docs/results.md "Piece 5")
+    assert mine["decided"] is False
+
+
+def test_the_piece_on_the_redescending_loss_is_read_and_gives_its_committed_oracle_comparison():
+    """Piece 6, on the redescending loss (docs/results/redescend/, ``train.redescend_scale_m=0.1``):
+    random and the oracle, seed 0, at every budget; its oracle − random d is what its table.json reports."""
+    base = RESULTS / "redescend"
+    recs = read_run_folders(base / "runs")
+    assert {r.key() for r in recs} == {("random", 0), ("oracle", 0)}
+    for r in recs:
+        assert {row["budget"] for row in r.rows} == {9, 23, 38, 52}, r.run
+    cfg = load_config(REPO / "configs" / "benchmark.yaml")
+    an = analysis(tidy_rows(recs), cfg.compare)
+    committed = json.loads((base / "table.json").read_text())["analysis"]
+
+    def oracle(a):
+        return next(c for c in a["secondary"] if c["a"] == "oracle" and c["b"] == "random")
+
+    mine, theirs = oracle(an), oracle(committed)
+    assert mine["seeds"] == theirs["seeds"] == [0]
+    assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
+    assert mine["d"][0] > 0  # the oracle still trails random on this seed (docs/results.md "Piece 6")
+    for run in (base / "runs").rglob("config.yaml"):  # the piece ran on the redescending cost
+        assert yaml.safe_load(run.read_text())["train"]["redescend_scale_m"] == 0.1, run
     assert mine["decided"] is False

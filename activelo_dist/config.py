@@ -228,10 +228,6 @@ class LossParams(Section):
     # loss's minimum in open scenes with traffic (docs/model.md "Loss"). Redescending, their pull
     # fades with the residual while the static structure's small residuals still count.
     redescend_scale_m: float = Field(0.0, ge=0)
-    # ...at the finest step only, the pose after the dense refinement (the learned correspondence
-    # steps keep the Huber: they start from the identity or a perturbed estimate, up to metres off,
-    # where a saturated cost would hardly pull).
-    redescend_finest_only: bool = False
 
 
 class TrainConfig(LossParams):

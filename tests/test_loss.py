@@ -181,16 +181,3 @@ def test_the_redescending_loss_lets_the_static_structure_hold_the_true_pose(rede
     else:  # slope s^2 / (s + H)^2 of it at H = 0.975 m: < 1 % of the Huber's
         assert 0 < pull < 0.002
 
-
-def test_redescend_finest_only_keeps_the_huber_on_the_coarser_steps():
-    src, tgt, normals, plan = _wall_with_a_vehicle()
-    T = torch.eye(4, dtype=torch.float64)[None]
-    out = _out(src, tgt, normals, plan)
-    out["levels"], out["src_levels"] = [T, T], [src, src]
-    lp = dict(planarity_weighted=True, max_corr_dist_m=2.0, source_planarity_weighted=False, level_decay=0.5)
-    per_step = {rd: float(odometry_loss(_out(src, tgt, normals, plan), tgt,
-                                        LossParams(**lp, redescend_scale_m=rd))[0]) for rd in (0.0, 0.1)}
-    both, _ = odometry_loss(out, tgt, LossParams(**lp, redescend_scale_m=0.1))
-    finest, _ = odometry_loss(out, tgt, LossParams(**lp, redescend_scale_m=0.1, redescend_finest_only=True))
-    assert float(both) == pytest.approx(0.5 * per_step[0.1] + per_step[0.1], rel=1e-5)
-    assert float(finest) == pytest.approx(0.5 * per_step[0.0] + per_step[0.1], rel=1e-5)

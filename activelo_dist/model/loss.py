@@ -158,15 +158,14 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
         trees = build_trees(tgt_xyz)
     L = len(out["levels"])
     total = torch.zeros((), dtype=torch.float32, device=tgt_xyz.device)
-    gate = torch.tensor(params.max_corr_dist_m)
+    cap = robust_term(torch.tensor(params.max_corr_dist_m), params.huber_delta_m, params.redescend_scale_m)
     stats: dict[str, float] = {}
     for lvl, (T_l, src_l) in enumerate(zip(out["levels"], out["src_levels"], strict=True)):
         pts = src_l if src_loss_xyz is None else src_loss_xyz
         r, dist, idx = point_to_plane_terms(pts, tgt_xyz, tgt_normals, T_l, trees, return_index=True)
-        # Trimmed Huber: points without a target within max_corr_dist cost a constant.
-        rd = params.redescend_scale_m if (lvl == L - 1 or not params.redescend_finest_only) else 0.0
-        cap = robust_term(gate, params.huber_delta_m, rd)
-        h = torch.where(dist <= params.max_corr_dist_m, robust_term(r, params.huber_delta_m, rd), cap.to(r))
+        # Trimmed Huber (or its redescending form): points without a target within max_corr_dist cost a constant.
+        h = torch.where(dist <= params.max_corr_dist_m, robust_term(r, params.huber_delta_m, params.redescend_scale_m),
+                        cap.to(r))
         if tgt_plan is None and src_plan is None:
             lvl_loss = h.mean()
         else:  # the nearest target point's planarity (no gradient: it only says how much a term counts)

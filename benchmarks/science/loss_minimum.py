@@ -122,6 +122,9 @@ def main() -> None:
     ap.add_argument("--points", choices=("all", "ground", "above-ground"), default="all",
                     help="the source points whose terms count: all, the ground only (below the scan's 5th "
                          "height percentile + 0.3 m) or everything above it")
+    ap.add_argument("--per-pair", action="store_true",
+                    help="also print one line per pair for the configured loss: the group, sequence, frames, the true "
+                         "motion's length and pitch, and the minimiser's pitch error and along share")
     args = ap.parse_args()
 
     from activelo_dist.config import LossParams, NetParams, load_config
@@ -171,6 +174,10 @@ def main() -> None:
                 src, sp = src[keep], (None if sp is None else sp[keep])
             Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate, sp=sp, redescend=redescend)
             errs[(name, group[pr["sequence_id"]])].append((*pose_error(Tm, G), along_motion(Tm, G), pitch_error(Tm, G)))
+            if args.per_pair and name == "loss":
+                print(f"pair {group[pr['sequence_id']]} {pr['sequence_id']} {pr['frame_src']}->{pr['frame_tgt']} "
+                      f"|t| {np.linalg.norm(G[:3, 3]):.3f} m true pitch {1000 * pitch_error(G, np.eye(4)):.2f} mdeg "
+                      f"pitch error {1000 * pitch_error(Tm, G):.2f} mdeg along {100 * along_motion(Tm, G):.3f} %")
         if (k + 1) % 20 == 0 or k + 1 == len(pairs):
             print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
 

@@ -38,10 +38,9 @@ def test_committed_runs_are_read_and_give_the_committed_primary_endpoint(runs, t
     assert an["primary"]["decided"] is False  # n < 6: the plan cannot decide, and says so
 
 
-def test_the_restart_on_the_source_weights_is_read_and_gives_its_committed_oracle_comparison():
-    """The first piece on the loss with the source weights (docs/results/source-weights/): random and
-    the oracle, seed 0, at every budget; its oracle − random d is what its table.json reports."""
-    base = RESULTS / "source-weights"
+def _committed_oracle_comparison(base: Path) -> dict:
+    """A random + oracle piece (seed 0, every budget) read from ``base/runs``: its oracle − random
+    comparison, checked equal to what ``base/table.json`` reports."""
     recs = read_run_folders(base / "runs")
     assert {r.key() for r in recs} == {("random", 0), ("oracle", 0)}
     for r in recs:
@@ -56,29 +55,22 @@ def test_the_restart_on_the_source_weights_is_read_and_gives_its_committed_oracl
     mine, theirs = oracle(an), oracle(committed)
     assert mine["seeds"] == theirs["seeds"] == [0]
     assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
-    assert mine["d"][0] > 0  # the oracle trails random on this seed (docs/results.md "Piece 5")
     assert mine["decided"] is False
+    return mine
+
+
+def test_the_restart_on_the_source_weights_is_read_and_gives_its_committed_oracle_comparison():
+    """The first piece on the loss with the source weights (docs/results/source-weights/)."""
+    mine = _committed_oracle_comparison(RESULTS / "source-weights")
+    assert mine["d"][0] > 0  # the oracle trails random on this seed (docs/results.md "Piece 5")
 
 
 def test_the_piece_on_the_redescending_loss_is_read_and_gives_its_committed_oracle_comparison():
-    """Piece 6, on the redescending loss (docs/results/redescend/, ``train.redescend_scale_m=0.1``):
-    random and the oracle, seed 0, at every budget; its oracle − random d is what its table.json reports."""
+    """Piece 6, on the redescending loss (docs/results/redescend/, ``train.redescend_scale_m=0.1``)."""
     base = RESULTS / "redescend"
-    recs = read_run_folders(base / "runs")
-    assert {r.key() for r in recs} == {("random", 0), ("oracle", 0)}
-    for r in recs:
-        assert {row["budget"] for row in r.rows} == {9, 23, 38, 52}, r.run
-    cfg = load_config(REPO / "configs" / "benchmark.yaml")
-    an = analysis(tidy_rows(recs), cfg.compare)
-    committed = json.loads((base / "table.json").read_text())["analysis"]
-
-    def oracle(a):
-        return next(c for c in a["secondary"] if c["a"] == "oracle" and c["b"] == "random")
-
-    mine, theirs = oracle(an), oracle(committed)
-    assert mine["seeds"] == theirs["seeds"] == [0]
-    assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
+    mine = _committed_oracle_comparison(base)
     assert mine["d"][0] > 0  # the oracle still trails random on this seed (docs/results.md "Piece 6")
-    for run in (base / "runs").rglob("config.yaml"):  # the piece ran on the redescending cost
+    configs = list((base / "runs").rglob("config.yaml"))
+    assert len(configs) == 2
+    for run in configs:  # the piece ran on the redescending cost
         assert yaml.safe_load(run.read_text())["train"]["redescend_scale_m"] == 0.1, run
-    assert mine["decided"] is False

@@ -47,6 +47,7 @@ def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarra
     loss's ``s * H / (s + H)`` of the Huber cost ``H``, model/loss.robust_term)."""
     import torch
 
+    from activelo_dist.model.loss import huber
     from activelo_dist.model.solver import solve_point_to_plane
 
     for _ in range(iters):
@@ -56,8 +57,7 @@ def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarra
         # IRLS weights of the Huber loss, the gate (a constant beyond it: no gradient) and the planarity
         w = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-12)) * (d <= gate)
         if redescend > 0:  # d/dH of s H / (s + H) = s^2 / (s + H)^2
-            H = np.where(r <= delta, 0.5 * r * r / delta, r - 0.5 * delta)
-            w = w * (redescend / (redescend + H)) ** 2
+            w = w * (redescend / (redescend + huber(torch.from_numpy(r), delta).numpy())) ** 2
         if tp is not None:
             w = w * tp[i]
         if sp is not None:
@@ -173,11 +173,12 @@ def main() -> None:
                 keep = ground if args.points == "ground" else ~ground
                 src, sp = src[keep], (None if sp is None else sp[keep])
             Tm = minimise(G.copy(), src, t["tree"], tq, tn, tp, delta, gate, sp=sp, redescend=redescend)
-            errs[(name, group[pr["sequence_id"]])].append((*pose_error(Tm, G), along_motion(Tm, G), pitch_error(Tm, G)))
+            along, pitch = along_motion(Tm, G), pitch_error(Tm, G)
+            errs[(name, group[pr["sequence_id"]])].append((*pose_error(Tm, G), along, pitch))
             if args.per_pair and name == "loss":
                 print(f"pair {group[pr['sequence_id']]} {pr['sequence_id']} {pr['frame_src']}->{pr['frame_tgt']} "
                       f"|t| {np.linalg.norm(G[:3, 3]):.3f} m true pitch {1000 * pitch_error(G, np.eye(4)):.2f} mdeg "
-                      f"pitch error {1000 * pitch_error(Tm, G):.2f} mdeg along {100 * along_motion(Tm, G):.3f} %")
+                      f"pitch error {1000 * pitch:.2f} mdeg along {100 * along:.3f} %")
         if (k + 1) % 20 == 0 or k + 1 == len(pairs):
             print(f"{k + 1}/{len(pairs)} pairs", file=sys.stderr, flush=True)
 

@@ -55,10 +55,10 @@ def test_full_selects_all_without_scoring():
 
 
 def test_registry_rejects_unknown():
-    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full", "oracle"}
-    # the oracle is the only strategy that reads ground truth, and it is marked as a control
-    assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == {"oracle"}
-    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == {"oracle"}
+    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full", "oracle", "oracle_reducible"}
+    # the two oracles are the only strategies that read ground truth, and they are marked as controls
+    assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == {"oracle", "oracle_reducible"}
+    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == {"oracle", "oracle_reducible"}
     from activelo_dist.config import StrategyConfig
 
     assert "oracle" not in StrategyConfig().names

@@ -24,7 +24,8 @@ logger = logging.getLogger(__name__)
 
 def _empty() -> pa.Table:
     return pa.table({"sequence_id": pa.array([], pa.string()), "oracle_error": pa.array([], pa.float64()),
-                     "oracle_r_err_deg": pa.array([], pa.float64()), "n_pairs": pa.array([], pa.int64())})
+                     "oracle_r_err_deg": pa.array([], pa.float64()), "oracle_reducible_m": pa.array([], pa.float64()),
+                     "n_pairs": pa.array([], pa.int64())})
 
 
 def _oracle_class():
@@ -34,12 +35,16 @@ def _oracle_class():
 
 
 def oracle_scores(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids, round_idx: int) -> pa.Table:
-    """One row per sequence: ``oracle_error`` (mean true translation error, m), ``oracle_r_err_deg``, n_pairs."""
+    """One row per sequence: ``oracle_error`` (mean true translation error, m), ``oracle_r_err_deg``,
+    ``oracle_reducible_m`` (mean distance to the loss's minimiser, m; ``model/oracle.py``), n_pairs."""
     if len(sequence_ids) == 0:
         return _empty()
     t0 = time.perf_counter()
     try:
-        ids, table = run_sequence_actors(cfg, checkpoint, catalog, sequence_ids, round_idx, 0, _oracle_class(), _empty())
+        from activelo_dist.config import LossParams
+
+        ids, table = run_sequence_actors(cfg, checkpoint, catalog, sequence_ids, round_idx, 0, _oracle_class(), _empty(),
+                                         loss=LossParams.of(cfg.train).model_dump())
     except Exception as exc:  # a pool without poses: say so in one line
         if "poses" in str(exc).lower():
             raise DataError(f"strategy oracle: the pool needs ground-truth poses ({' '.join(str(exc).split())[:300]})") from exc
@@ -48,6 +53,7 @@ def oracle_scores(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids,
     if missing:
         extra = pa.table({"sequence_id": missing, "oracle_error": [float("nan")] * len(missing),
                           "oracle_r_err_deg": [float("nan")] * len(missing),
+                          "oracle_reducible_m": [float("nan")] * len(missing),
                           "n_pairs": pa.array([0] * len(missing), pa.int64())})
         table = pa.concat_tables([table, extra]).sort_by("sequence_id")
     table = table.append_column("round", pa.array([round_idx] * len(table), pa.int64()))

@@ -198,6 +198,16 @@ class Oracle(ScoreColumn):
     diagnostic = True
 
 
+class OracleReducible(Oracle):
+    """Positive control, second form: the distance from the current model's prediction to the training
+    loss's own minimiser (started at the truth; ``model/oracle.py``), largest first: the error that
+    training on a sequence can remove, without the loss's own bias that ``oracle`` counts as error
+    to learn. Diagnostic only, like ``oracle``."""
+
+    name = "oracle_reducible"
+    column = "oracle_reducible_m"
+
+
 class RandomSelection(Strategy):
     """Seeded uniform choice added to the same ITSS initial set as ActiveLO (the paper's Random rows)."""
 
@@ -236,6 +246,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
     "random_init": RandomInit,
     "full": FullPool,
     "oracle": Oracle,
+    "oracle_reducible": OracleReducible,
 }
 
 

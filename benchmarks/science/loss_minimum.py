@@ -34,39 +34,7 @@ import numpy as np
 sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
 import harness  # noqa: E402
 
-
-def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return x @ T[:3, :3].T + T[:3, 3]
-
-
-def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp: np.ndarray | None,
-             delta: float, gate: float, iters: int = 50, sp: np.ndarray | None = None,
-             redescend: float = 0.0) -> np.ndarray:
-    """The pose near ``T`` that minimises the Huber point-to-plane loss of ``src`` against the target
-    (``tp``: the target points' planarity weights; ``sp``: the source points' own; ``redescend``: the
-    loss's ``s * H / (s + H)`` of the Huber cost ``H``, model/loss.robust_term)."""
-    import torch
-
-    from activelo_dist.model.loss import huber
-    from activelo_dist.model.solver import solve_point_to_plane
-
-    for _ in range(iters):
-        p = _apply(T, src)
-        d, i = tree.query(p)
-        r = np.abs(((p - tq[i]) * tn[i]).sum(1))
-        # IRLS weights of the Huber loss, the gate (a constant beyond it: no gradient) and the planarity
-        w = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-12)) * (d <= gate)
-        if redescend > 0:  # d/dH of s H / (s + H) = s^2 / (s + H)^2
-            w = w * (redescend / (redescend + huber(torch.from_numpy(r), delta).numpy())) ** 2
-        if tp is not None:
-            w = w * tp[i]
-        if sp is not None:
-            w = w * sp
-        dT = solve_point_to_plane(*(torch.from_numpy(a[None]) for a in (p, tq[i], tn[i], w)))[0].numpy()
-        T = dT @ T
-        if np.linalg.norm(dT[:3, 3]) < 1e-7 and np.abs(dT[:3, :3] - np.eye(3)).max() < 1e-9:
-            break
-    return T
+from activelo_dist.model.loss_minimum import minimise  # noqa: E402
 
 
 def without_label(root: str, sequence_id: str, frame: int, label: int, cfg) -> dict:

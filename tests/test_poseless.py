@@ -124,6 +124,8 @@ def test_ais_scores_do_not_change_when_the_pool_pose_files_are_removed(tmp_path,
     src_gt, nq_gt, with_poses, batch, kwargs = scores("r1")
     oracle = OracleScorer(**kwargs, max_pairs=2)(batch)
     assert np.all(np.isfinite(oracle["oracle_error"])) and np.all(oracle["n_pairs"] == 2)
+    # the reducible error (distance to the loss's minimiser started at the truth) is measured on the same pairs
+    assert np.all(np.isfinite(oracle["oracle_reducible_m"])) and np.all(oracle["oracle_reducible_m"] >= 0)
     for sid in ("s0", "s1", "s2"):
         (pool / "poses" / f"{sid}.txt").unlink()
     src_none, nq_none, without, _, _ = scores("r2")

@@ -55,10 +55,11 @@ def test_full_selects_all_without_scoring():
 
 
 def test_registry_rejects_unknown():
-    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full", "oracle", "oracle_reducible"}
-    # the two oracles are the only strategies that read ground truth, and they are marked as controls
-    assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == {"oracle", "oracle_reducible"}
-    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == {"oracle", "oracle_reducible"}
+    oracles = {"oracle", "oracle_reducible", "oracle_rotation"}
+    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full"} | oracles
+    # the oracles are the only strategies that read ground truth, and they are marked as controls
+    assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == oracles
+    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == oracles
     from activelo_dist.config import StrategyConfig
 
     assert "oracle" not in StrategyConfig().names

@@ -208,6 +208,19 @@ class OracleReducible(Oracle):
     column = "oracle_reducible_m"
 
 
+class OracleRotation(Oracle):
+    """Positive control, third form: the current model's true rotation error (deg per pair; ground
+    truth), largest first. The test metric is drift over 100-800 m, where a systematic rotation
+    error of ``e`` rad per frame of ``d`` m adds up to ~``e L / (2 d)`` to t_rel over ``L`` m and a
+    translation error ``e_t`` only ``e_t / d``: at the benchmark pool's median errors (0.025 deg and
+    5 mm per ~1 m pair) up to ~2 % against 0.5 % over 100 m. After the first round this ranking is
+    nearly independent of ``oracle``'s (Spearman ~0.05 on the oracle's own score tables).
+    Diagnostic only."""
+
+    name = "oracle_rotation"
+    column = "oracle_r_err_deg"
+
+
 class RandomSelection(Strategy):
     """Seeded uniform choice added to the same ITSS initial set as ActiveLO (the paper's Random rows)."""
 
@@ -247,6 +260,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
     "full": FullPool,
     "oracle": Oracle,
     "oracle_reducible": OracleReducible,
+    "oracle_rotation": OracleRotation,
 }
 
 

@@ -74,3 +74,24 @@ def test_the_piece_on_the_redescending_loss_is_read_and_gives_its_committed_orac
     assert len(configs) == 2
     for run in configs:  # the piece ran on the redescending cost
         assert yaml.safe_load(run.read_text())["train"]["redescend_scale_m"] == 0.1, run
+
+
+def test_the_three_oracle_pieces_are_read_and_give_their_committed_comparisons():
+    """Pieces 7 and 8 (docs/results/oracles/): random, the oracle and its two other forms (the
+    reducible error, the rotation error), read with the pieces' compare overlay."""
+    base = RESULTS / "oracles"
+    recs = read_run_folders(base / "runs")
+    assert {r.key() for r in recs} == {("random", 0), ("random", 1), ("oracle", 0), ("oracle_reducible", 0),
+                                      ("oracle_reducible", 1), ("oracle_rotation", 0)}
+    for r in recs:
+        assert {row["budget"] for row in r.rows} == {9, 23, 38, 52}, r.run
+    cfg = load_config([REPO / "configs" / "benchmark.yaml", base / "compare.yaml"])
+    an = analysis(tidy_rows(recs), cfg.compare)
+    committed = json.loads((base / "table.json").read_text())["analysis"]
+    for name, seeds in (("oracle", [0]), ("oracle_reducible", [0, 1]), ("oracle_rotation", [0])):
+        mine = next(c for c in an["secondary"] if c["a"] == name and c["b"] == "random")
+        theirs = next(c for c in committed["secondary"] if c["a"] == name and c["b"] == "random")
+        assert mine["seeds"] == theirs["seeds"] == seeds
+        assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+        assert all(d > 0 for d in mine["d"]), name  # every form trails random on every seed (docs/results.md "Piece 7")
+        assert mine["decided"] is False

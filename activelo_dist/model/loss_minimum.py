@@ -14,10 +14,28 @@ from __future__ import annotations
 import numpy as np
 
 from activelo_dist.config import LossParams
+from activelo_dist.core.se3 import transform_points
 
 
-def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return x @ T[:3, :3].T + T[:3, 3]
+def irls_weights(r: np.ndarray, d: np.ndarray, delta: float, gate: float, tp: np.ndarray | None = None,
+                 sp: np.ndarray | None = None, redescend: float = 0.0) -> np.ndarray:
+    """The loss's IRLS weight of each term: Huber on the residual ``|r|``, zero beyond the gate (a
+    constant there: no gradient) on the nearest-neighbour distance ``d``, the redescending factor
+    (d/dH of ``s H / (s + H)`` = ``s^2 / (s + H)^2``, model/loss.robust_term) and the target / source
+    planarity weights ``tp`` / ``sp`` (per term)."""
+    import torch
+
+    from activelo_dist.model.loss import huber
+
+    a = np.abs(r)
+    w = np.where(a <= delta, 1.0, delta / np.maximum(a, 1e-12)) * (d <= gate)
+    if redescend > 0:
+        w = w * (redescend / (redescend + huber(torch.from_numpy(a), delta).numpy())) ** 2
+    if tp is not None:
+        w = w * tp
+    if sp is not None:
+        w = w * sp
+    return w
 
 
 def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp: np.ndarray | None,
@@ -29,23 +47,14 @@ def minimise(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarra
     model/loss.robust_term)."""
     import torch
 
-    from activelo_dist.model.loss import huber
     from activelo_dist.model.solver import solve_point_to_plane
 
     T = np.asarray(T, dtype=np.float64).copy()
     for _ in range(iters):
-        p = _apply(T, src)
+        p = transform_points(T, src)
         d, i = tree.query(p)
-        i = np.minimum(i, len(tq) - 1)
-        r = np.abs(((p - tq[i]) * tn[i]).sum(1))
-        # IRLS weights of the Huber loss, the gate (a constant beyond it: no gradient) and the planarity
-        w = np.where(r <= delta, 1.0, delta / np.maximum(r, 1e-12)) * (d <= gate)
-        if redescend > 0:  # d/dH of s H / (s + H) = s^2 / (s + H)^2
-            w = w * (redescend / (redescend + huber(torch.from_numpy(r), delta).numpy())) ** 2
-        if tp is not None:
-            w = w * tp[i]
-        if sp is not None:
-            w = w * sp
+        r = ((p - tq[i]) * tn[i]).sum(1)
+        w = irls_weights(r, d, delta, gate, None if tp is None else tp[i], sp, redescend)
         if not np.any(w > 0):
             break  # nothing within the gate: the loss is flat here
         p_t, q_t, n_t, w_t = (torch.from_numpy(a[None]) for a in (p, tq[i], tn[i], w))

@@ -3,7 +3,7 @@
 A net trained on the unsupervised loss moves its prediction toward the loss's minimum, not toward
 the truth. For frame pairs of each sequence (ground truth needed: this is a diagnostic), the script
 predicts the pose with a checkpoint (from the identity, as AIS scoring does), minimises the
-training loss starting there (``loss_minimum.minimise``: Gauss-Newton on the loss's own terms) and
+training loss starting there (``activelo_dist.model.loss_minimum.minimise``: Gauss-Newton on the loss's own terms) and
 reports per sequence:
 
 - ``e_pred``: the prediction's error against the truth (what the ``oracle`` strategy ranks by);
@@ -35,7 +35,9 @@ import numpy as np
 sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
 sys.path.append(str(Path(__file__).resolve().parent))
 import harness  # noqa: E402
-from loss_minimum import minimise, pose_error  # noqa: E402
+from loss_minimum import pose_error  # noqa: E402
+
+from activelo_dist.model.loss_minimum import minimise  # noqa: E402
 
 
 def huber_loss(T: np.ndarray, src: np.ndarray, tree, tq: np.ndarray, tn: np.ndarray, tp, delta: float, gate: float,

@@ -47,25 +47,21 @@ def pitch_mdeg(T: np.ndarray, G: np.ndarray) -> float:
 
 
 def step_shares(G: np.ndarray, src: dict, tgt: dict, src_labels: np.ndarray, lp) -> dict[tuple[str, str], float]:
-    """Each (label, side) class's pitch (mdeg) in one IRLS step of the loss from ``G``."""
-    from scipy.spatial import cKDTree
-
+    """Each (label, side) class's pitch (mdeg) in one IRLS step of the loss from ``G`` (``tgt`` with its tree)."""
+    from activelo_dist.core.se3 import transform_points
+    from activelo_dist.model.loss_minimum import irls_weights
     from activelo_dist.model.pairs import strided
 
     n = int(lp.loss_source_points) or len(src["dense_xyz"])
     pts = strided(src["dense_xyz"], n).astype(np.float64)
     lab = strided(src_labels, n)
     sp = strided(src["dense_planarity"], n).astype(np.float64)
-    p = pts @ G[:3, :3].T + G[:3, 3]
+    p = transform_points(G, pts)
     tq, tn, tpl = (tgt[k].astype(np.float64) for k in ("dense_xyz", "dense_normals", "dense_planarity"))
-    d, i = cKDTree(tq).query(p)
+    d, i = tgt["tree"].query(p)
     r = ((p - tq[i]) * tn[i]).sum(1)
-    delta = lp.huber_delta_m
-    w = np.where(np.abs(r) <= delta, 1.0, delta / np.maximum(np.abs(r), 1e-12)) * (d <= lp.max_corr_dist_m)
-    if lp.planarity_weighted:
-        w = w * tpl[i]
-    if lp.source_planarity_weighted:
-        w = w * sp
+    w = irls_weights(r, d, lp.huber_delta_m, lp.max_corr_dist_m, tpl[i] if lp.planarity_weighted else None,
+                     sp if lp.source_planarity_weighted else None, lp.redescend_scale_m)
     c = (w[:, None] * p).sum(0) / w.sum()
     J = np.concatenate([np.cross(p - c, tn[i]), tn[i]], 1)  # d r / d (omega, t)
     H = (J * w[:, None]).T @ J

@@ -97,12 +97,14 @@ def test_the_three_oracle_pieces_are_read_and_give_their_committed_comparisons()
         assert mine["decided"] is False
 
 
-def test_the_piece_on_the_pool_without_open_scenes_is_read_and_gives_its_committed_comparison():
-    """Piece 9 (docs/results/no-open/): random and the oracle on the pool without its 8 open
-    sequences, evaluated at the same rounds (9.8 / 26.2 / 42.6 / 59.0 % of its 61 sequences)."""
+def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_committed_comparison():
+    """Pieces 9 and 10 (docs/results/no-open/): random and the oracle on the pool without its 8 open
+    sequences, seeds 0-5, evaluated at the same rounds (9.8 / 26.2 / 42.6 / 59.0 % of its 61
+    sequences), read with the pieces' compare overlay."""
     base = RESULTS / "no-open"
+    seeds = list(range(6))
     recs = read_run_folders(base / "runs")
-    assert {r.key() for r in recs} == {("random", 0), ("oracle", 0)}
+    assert {r.key() for r in recs} == {(s, k) for s in ("random", "oracle") for k in seeds}
     for r in recs:
         assert {row["budget"] for row in r.rows} == {10, 26, 43, 59}, r.run
     cfg = load_config([REPO / "configs" / "benchmark.yaml", base / "compare.yaml"])
@@ -111,6 +113,10 @@ def test_the_piece_on_the_pool_without_open_scenes_is_read_and_gives_its_committ
     mine, theirs = an["secondary"][0], committed["secondary"][0]
     assert (mine["a"], mine["b"], mine["budgets"]) == ("oracle", "random", [26, 43, 59]) == \
         (theirs["a"], theirs["b"], theirs["budgets"])
-    assert mine["seeds"] == theirs["seeds"] == [0]
-    assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
-    assert abs(mine["d"][0]) < 0.02  # a tie on this seed (docs/results.md "Piece 9"), not +17 % behind
+    assert mine["seeds"] == theirs["seeds"] == seeds
+    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    # docs/results.md "Pieces 9 and 10": a tie, bounded: the 95 % interval holds 0 and excludes an
+    # oracle win of more than 1 % (on the whole pool the oracle trailed by +17 %)
+    lo, hi = mine["ci95"]
+    assert mine["decided"] is False and lo < 0 < hi
+    assert lo > -0.01 and hi < 0.03

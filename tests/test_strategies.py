@@ -55,11 +55,12 @@ def test_full_selects_all_without_scoring():
 
 
 def test_registry_rejects_unknown():
-    oracles = {"oracle", "oracle_reducible", "oracle_rotation"}
+    oracles = {"oracle", "oracle_reducible", "oracle_rotation", "oracle_gain"}
     assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full"} | oracles
     # the oracles are the only strategies that read ground truth, and they are marked as controls
     assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == oracles
     assert {n for n, c in STRATEGIES.items() if c.diagnostic} == oracles
+    assert {n for n, c in STRATEGIES.items() if c.needs_val_gradient} == {"oracle_gain"}
     from activelo_dist.config import StrategyConfig
 
     assert "oracle" not in StrategyConfig().names

@@ -14,16 +14,26 @@ Two measures per sequence, means over the scored pairs:
   is the part of the error that training on the sequence can remove. Where the loss itself is
   biased (open scenes: off-road terrain and vegetation seen at grazing angles pitch the minimum,
   docs/model.md), ``oracle_error`` counts the bias as error to learn; this one does not.
+- ``oracle_gain`` (only where asked: the ``oracle_gain`` strategy): what training on the sequence
+  would do to the true pose error on the ``val`` split, to first order. One gradient step of size
+  ``eta`` on the sequence's training loss ``L_c`` changes the val error ``E`` by ``-eta <grad E,
+  grad L_c>``; the column is the cosine of the two gradients (> 0: the step lowers the val error),
+  so it ranks what a sequence teaches, not how hard it is. ``oracle_gain_dot`` is the inner
+  product itself (both gradients means over pairs).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+import torch
 
 from activelo_dist.core.se3 import rotation_angle
 from activelo_dist.model.scoring import PairScorer, expand_pairs
 
-ORACLE_COLUMNS = ["sequence_id", "oracle_error", "oracle_r_err_deg", "oracle_reducible_m", "n_pairs"]
+ORACLE_COLUMNS = ["sequence_id", "oracle_error", "oracle_r_err_deg", "oracle_reducible_m", "oracle_gain",
+                  "oracle_gain_dot", "n_pairs"]
 
 
 def pair_errors(T_pred: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,16 +65,121 @@ def reducible_errors(T_pred: np.ndarray, T_gt: np.ndarray, scans: list[tuple[dic
     return out
 
 
+def supervised_error(out: dict, batch: dict) -> torch.Tensor:
+    """The true pose error of a batch (mean over pairs of ``|t - t_gt| + |R - R_gt|_F``, the
+    training loss's supervised term): what the val gradient of ``oracle_gain`` descends."""
+    T, T_gt = out["T"], batch["T_gt"].to(out["T"])
+    return ((T[:, :3, 3] - T_gt[:, :3, 3]).norm(dim=-1) + (T[:, :3, :3] - T_gt[:, :3, :3]).flatten(1).norm(dim=-1)).mean()
+
+
+def supervised_error_rows(out: dict, batch: dict) -> torch.Tensor:
+    if batch.get("T_gt") is None:
+        raise ValueError("oracle_gain: a val pair without a finite ground-truth pose")
+    return supervised_error(out, batch)
+
+
+def training_objective(loss) -> Callable[[dict, dict], torch.Tensor]:
+    """The unsupervised training loss of a batch (``loss``: ``LossParams``), as training computes it
+    without augmentation and without ground truth."""
+    from activelo_dist.model.loss import odometry_loss
+
+    def objective(out: dict, batch: dict) -> torch.Tensor:
+        return odometry_loss(out, batch["tgt_xyz"], loss, None, batch.get("src_loss_xyz"),
+                             batch.get("src_loss_planarity"))[0]
+
+    return objective
+
+
+def mean_gradient(model: torch.nn.Module, loader, rows: list[dict], objective, batch_size: int = 8) -> np.ndarray:
+    """The gradient of ``objective`` averaged over the pair ``rows`` (``PairLoader`` rows), w.r.t. every
+    parameter of ``model``, flattened (float64). The net runs in training mode (its forward then
+    takes the path training takes); it has no batch statistics, so nothing in it changes."""
+    from activelo_dist.model.pairs import forward_batch
+
+    was_training = model.training
+    model.train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    for p in params:
+        p.grad = None
+    n = 0
+    try:
+        for k in range(0, len(rows), max(1, int(batch_size))):
+            chunk = rows[k:k + max(1, int(batch_size))]
+            batch = loader.batch_from_rows(chunk)
+            (objective(forward_batch(model, batch), batch) * len(chunk)).backward()
+            n += len(chunk)
+        g = np.concatenate([(p.grad if p.grad is not None else torch.zeros_like(p)).detach().double().reshape(-1).numpy()
+                            for p in params])
+    finally:
+        for p in params:
+            p.grad = None
+        model.train(was_training)
+    return g / max(1, n)
+
+
+def gradient_gain(g_val: np.ndarray, g_seq: np.ndarray) -> tuple[float, float]:
+    """``(cosine, inner product)`` of the val error's gradient and a sequence's training-loss
+    gradient: > 0 where a descent step on the sequence lowers the val error (first order)."""
+    dot = float(np.dot(g_val, g_seq))
+    norm = float(np.linalg.norm(g_val) * np.linalg.norm(g_seq))
+    return (dot / norm if norm > 0 else float("nan")), dot
+
+
 class OracleScorer(PairScorer):
     """Ray Data callable: catalog rows (root, sequence_id) -> per sequence the mean true translation
-    error and the mean reducible error (``loss``: the ``train`` section's ``LossParams`` as a dict)."""
+    error and the mean reducible error (``loss``: the ``train`` section's ``LossParams`` as a dict).
 
-    def __init__(self, *args, stride: int = 1, max_pairs: int = 0, loss: dict | None = None, **kwargs):
+    ``gain_val``: ``(root, sequence_id)`` of the val split's sequences; given, each sequence also
+    gets ``oracle_gain`` (module docstring): the val error's gradient is taken once per actor over
+    ``gain_val_pairs`` evenly spaced pairs of each val sequence, and each scored sequence's
+    training-loss gradient over ``gain_pairs`` evenly spaced pairs of it (0: all)."""
+
+    def __init__(self, checkpoint: str | None, *args, stride: int = 1, max_pairs: int = 0, loss: dict | None = None,
+                 gain_val: list | None = None, gain_val_pairs: int = 48, gain_pairs: int = 48, **kwargs):
         from activelo_dist.config import LossParams
 
-        super().__init__(*args, **kwargs)
+        super().__init__(checkpoint, *args, **kwargs)
         self.stride, self.max_pairs = stride, max_pairs
         self.loss = LossParams(**(loss or {}))
+        self.gain_val = [(str(r), str(s)) for r, s in (gain_val or [])]
+        self.gain_val_pairs, self.gain_pairs = int(gain_val_pairs), int(gain_pairs)
+        self._gain_model: torch.nn.Module | None = None
+        self._g_val: np.ndarray | None = None
+        if self.gain_val:
+            from activelo_dist.model.infer import load_checkpoint
+            from activelo_dist.model.pairs import PairLoader
+
+            if checkpoint is None:
+                raise ValueError("oracle_gain needs the model's checkpoint (its gradients), not a predictor")
+            net, _ = load_checkpoint(checkpoint)
+            self._gain_model = net
+            self._loader = PairLoader(self.cache, net.params, 256, self.loss.loss_source_points)
+
+    def _net(self) -> torch.nn.Module:
+        if self._gain_model is None:
+            raise ValueError("oracle_gain: this scorer was built without gain_val (the val split's sequences)")
+        return self._gain_model
+
+    def _val_gradient(self) -> np.ndarray:
+        if self._g_val is None:
+            from activelo_dist.model.pairs import sequence_pairs
+
+            rows = [r for root, sid in self.gain_val
+                    for r in sequence_pairs(root, sid, 1, self.gain_val_pairs, self.point_columns)]
+            if not rows or not all(np.isfinite(r["T_gt"]).all() for r in rows):
+                raise ValueError(f"oracle_gain: the val sequences {[s for _, s in self.gain_val]} need ground-truth poses")
+            self._g_val = mean_gradient(self._net(), self._loader, rows, supervised_error_rows)
+        return self._g_val
+
+    def gain(self, root: str, sid: str) -> tuple[float, float]:
+        """``(oracle_gain, oracle_gain_dot)`` of one sequence, over ``gain_pairs`` of its pairs."""
+        from activelo_dist.model.pairs import sequence_pairs
+
+        rows = sequence_pairs(root, sid, self.stride, self.gain_pairs, self.point_columns)
+        if not rows:
+            return float("nan"), float("nan")
+        g = mean_gradient(self._net(), self._loader, rows, training_objective(self.loss))
+        return gradient_gain(self._val_gradient(), g)
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out: dict[str, list] = {k: [] for k in ORACLE_COLUMNS}
@@ -88,5 +203,8 @@ class OracleScorer(PairScorer):
             out["oracle_error"].append(float(np.mean(t_err)) if len(t_err) else float("nan"))
             out["oracle_r_err_deg"].append(float(np.mean(r_err)) if len(r_err) else float("nan"))
             out["oracle_reducible_m"].append(float(np.mean(red)) if len(red) else float("nan"))
+            gain = self.gain(str(root), str(sid)) if self.gain_val and pairs else (float("nan"), float("nan"))
+            out["oracle_gain"].append(gain[0])
+            out["oracle_gain_dot"].append(gain[1])
             out["n_pairs"].append(len(t_err))
         return {k: np.asarray(v) for k, v in out.items()}

@@ -91,6 +91,15 @@ def training_pairs(
     return out
 
 
+def forward_batch(model, batch: dict, T_init=None) -> dict:
+    """The net on a ``PairLoader`` batch (training, and the oracle's gradients in ``model/oracle.py``)."""
+    return model(
+        batch["src_xyz"], batch["tgt_xyz"], batch["src_normals"], batch["tgt_normals"], batch["src_graphs"], batch["tgt_graphs"],
+        batch.get("tgt_dense_xyz"), batch.get("tgt_dense_normals"), batch.get("tgt_trees"), T_init,
+        batch.get("src_planarity"), batch.get("tgt_dense_planarity"),
+    )
+
+
 def with_tree(scan: dict) -> dict:
     """The prepared scan with a k-d tree of its dense cloud (built once, reused by every query)."""
     if "dense_xyz" in scan and "tree" not in scan:

@@ -24,11 +24,12 @@ from pathlib import Path
 
 logger = logging.getLogger(__name__)
 
-ORDER = ["full", "random", "random_init", "srl", "pil", "activelo", "oracle", "oracle_reducible", "oracle_rotation", "anti"]
+ORDER = ["full", "random", "random_init", "srl", "pil", "activelo", "oracle", "oracle_reducible", "oracle_rotation", "oracle_gain", "anti"]
 LABEL = {"full": "Full (100%)", "random": "Random", "random_init": "Random init (ITSS ablation)", "srl": "SRL",
          "pil": "PIL", "activelo": "ActiveLO", "oracle": "Oracle (diagnostic: ground truth)",
          "oracle_reducible": "Oracle, reducible error (diagnostic: ground truth)",
          "oracle_rotation": "Oracle, rotation error (diagnostic: ground truth)",
+         "oracle_gain": "Oracle, val-gradient gain (diagnostic: ground truth)",
          "anti": "Anti (diagnostic: lowest scores)"}
 
 

@@ -22,10 +22,20 @@ from activelo_dist.pipeline.scoring import run_sequence_actors
 logger = logging.getLogger(__name__)
 
 
+FLOAT_COLUMNS = ("oracle_error", "oracle_r_err_deg", "oracle_reducible_m", "oracle_gain", "oracle_gain_dot")
+
+
 def _empty() -> pa.Table:
-    return pa.table({"sequence_id": pa.array([], pa.string()), "oracle_error": pa.array([], pa.float64()),
-                     "oracle_r_err_deg": pa.array([], pa.float64()), "oracle_reducible_m": pa.array([], pa.float64()),
-                     "n_pairs": pa.array([], pa.int64())})
+    return pa.table({"sequence_id": pa.array([], pa.string()),
+                     **{c: pa.array([], pa.float64()) for c in FLOAT_COLUMNS}, "n_pairs": pa.array([], pa.int64())})
+
+
+def val_sequences(catalog: pa.Table) -> list[tuple[str, str]]:
+    """``(root, sequence_id)`` of the catalog's ``val`` split: what ``oracle_gain`` measures against."""
+    if "split" not in catalog.column_names:
+        return []
+    val = catalog.filter(pc.equal(catalog.column("split"), "val"))
+    return list(zip(val.column("root").to_pylist(), val.column("sequence_id").to_pylist(), strict=True))
 
 
 def _oracle_class():
@@ -34,28 +44,35 @@ def _oracle_class():
     return OracleScorer
 
 
-def oracle_scores(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids, round_idx: int) -> pa.Table:
+def oracle_scores(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids, round_idx: int,
+                  gain: bool = False) -> pa.Table:
     """One row per sequence: ``oracle_error`` (mean true translation error, m), ``oracle_r_err_deg``,
-    ``oracle_reducible_m`` (mean distance to the loss's minimiser, m; ``model/oracle.py``), n_pairs."""
+    ``oracle_reducible_m`` (mean distance to the loss's minimiser, m; ``model/oracle.py``),
+    ``oracle_gain`` and ``oracle_gain_dot`` (``gain``: against the catalog's val split; else NaN),
+    n_pairs."""
     if len(sequence_ids) == 0:
         return _empty()
     t0 = time.perf_counter()
+    extra: dict = {}
+    if gain:
+        val = val_sequences(catalog)
+        if not val:
+            raise DataError("strategy oracle_gain: the catalog has no 'val' split to measure the gain against")
+        extra = {"gain_val": val}
     try:
         from activelo_dist.config import LossParams
 
         ids, table = run_sequence_actors(cfg, checkpoint, catalog, sequence_ids, round_idx, 0, _oracle_class(), _empty(),
-                                         loss=LossParams.of(cfg.train).model_dump())
+                                         loss=LossParams.of(cfg.train).model_dump(), **extra)
     except Exception as exc:  # a pool without poses: say so in one line
         if "poses" in str(exc).lower():
             raise DataError(f"strategy oracle: the pool needs ground-truth poses ({' '.join(str(exc).split())[:300]})") from exc
         raise
     missing = ids.filter(pc.invert(pc.is_in(ids, value_set=table.column("sequence_id").combine_chunks()))).to_pylist()
     if missing:
-        extra = pa.table({"sequence_id": missing, "oracle_error": [float("nan")] * len(missing),
-                          "oracle_r_err_deg": [float("nan")] * len(missing),
-                          "oracle_reducible_m": [float("nan")] * len(missing),
-                          "n_pairs": pa.array([0] * len(missing), pa.int64())})
-        table = pa.concat_tables([table, extra]).sort_by("sequence_id")
+        fill = pa.table({"sequence_id": missing, **{c: [float("nan")] * len(missing) for c in FLOAT_COLUMNS},
+                         "n_pairs": pa.array([0] * len(missing), pa.int64())})
+        table = pa.concat_tables([table, fill.cast(table.schema)]).sort_by("sequence_id")
     table = table.append_column("round", pa.array([round_idx] * len(table), pa.int64()))
     table = table.append_column("checkpoint_id", pa.array([Path(checkpoint).name] * len(table)))
     logger.info("round %d: oracle errors of %d sequences in %.1f s", round_idx, len(table), time.perf_counter() - t0)

@@ -258,8 +258,9 @@ class RunSteps:
         t0 = time.perf_counter()
         path = self.run_dir / f"scores_round{r:02d}.parquet"
         tkey = st.round_record(r).get("training_key")
+        gain = self.strategy.needs_val_gradient
         key = scores_key(tkey, self.seed, r, config_to_dict(self.cfg), self.strategy.needs_ground_truth,
-                         remaining) if tkey else None
+                         remaining, gain) if tkey else None
         hit = self.store.find("scores", key)
         if hit is not None:
             import pyarrow.parquet as pq
@@ -273,7 +274,7 @@ class RunSteps:
                 from activelo_dist.pipeline.oracle import oracle_scores
 
                 table = oracle_scores(self.cfg, self._trained_checkpoint(r, "score"),
-                                      read_catalog(self.catalog_path), remaining, r)
+                                      read_catalog(self.catalog_path), remaining, r, gain=gain)
             else:
                 table = score_sequences(self.cfg, self._trained_checkpoint(r, "score"),
                                         read_catalog(self.catalog_path), remaining, r, seed=self.seed)

@@ -99,6 +99,7 @@ class Strategy(ABC):
     name = "base"
     needs_scores = True  # whether the round runs AIS scoring before selecting
     needs_ground_truth = False  # its scores read the pool's poses (the oracle only; never AIS)
+    needs_val_gradient = False  # its oracle scores carry the val-gradient gain (oracle_gain only)
     init_from_itss = True  # S_init from ITSS (else drawn at random from itss.domain)
     init_only = False  # the initial set and no rounds (the ITSS ablation at 9 %)
     selects_all = False  # the 'full' row: whole pool, no rounds
@@ -221,6 +222,19 @@ class OracleRotation(Oracle):
     column = "oracle_r_err_deg"
 
 
+class OracleGain(Oracle):
+    """Positive control, fourth form: what training on a sequence would do to the true pose error on
+    the val split, to first order: the cosine of the val error's gradient and the sequence's
+    training-loss gradient (``model/oracle.py``), largest first. It ranks by what a sequence teaches
+    the current model, where the other forms rank by how wrong the model is on it (on this benchmark
+    those tie or trail random: docs/results.md). Reads the pool's and the val split's poses, never
+    the test split's. Diagnostic only."""
+
+    name = "oracle_gain"
+    column = "oracle_gain"
+    needs_val_gradient = True
+
+
 class RandomSelection(Strategy):
     """Seeded uniform choice added to the same ITSS initial set as ActiveLO (the paper's Random rows)."""
 
@@ -261,6 +275,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
     "oracle": Oracle,
     "oracle_reducible": OracleReducible,
     "oracle_rotation": OracleRotation,
+    "oracle_gain": OracleGain,
 }
 
 

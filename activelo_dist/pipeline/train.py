@@ -44,7 +44,7 @@ from activelo_dist.model.augment import augment_source, perturb
 from activelo_dist.model.infer import CHECKPOINT_FILE, plain_metadata, read_checkpoint
 from activelo_dist.model.loss import LossParams, loss_params, odometry_loss
 from activelo_dist.model.net import NetParams, OdometryNet, model_params
-from activelo_dist.model.pairs import PairLoader, training_pairs
+from activelo_dist.model.pairs import PairLoader, forward_batch, training_pairs
 
 logger = logging.getLogger(__name__)
 
@@ -62,14 +62,6 @@ def make_optimizer(model: torch.nn.Module, lr: float, betas) -> torch.optim.Opti
         return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(betas), fused=True)
     except (RuntimeError, TypeError):  # fused kernels unavailable for this device/dtype
         return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(betas))
-
-
-def forward_batch(model, batch: dict, T_init=None) -> dict:
-    return model(
-        batch["src_xyz"], batch["tgt_xyz"], batch["src_normals"], batch["tgt_normals"], batch["src_graphs"], batch["tgt_graphs"],
-        batch.get("tgt_dense_xyz"), batch.get("tgt_dense_normals"), batch.get("tgt_trees"), T_init,
-        batch.get("src_planarity"), batch.get("tgt_dense_planarity"),
-    )
 
 
 def train_step(model, optimizer, batch: dict, lp: LossParams, aug: dict | None = None,

@@ -99,10 +99,10 @@ def test_the_three_oracle_pieces_are_read_and_give_their_committed_comparisons()
 
 def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_committed_comparison():
     """Pieces 9 and 10 (docs/results/no-open/): random and the oracle on the pool without its 8 open
-    sequences, seeds 0-5, evaluated at the same rounds (9.8 / 26.2 / 42.6 / 59.0 % of its 61
+    sequences, seeds 0-7, evaluated at the same rounds (9.8 / 26.2 / 42.6 / 59.0 % of its 61
     sequences), read with the pieces' compare overlay."""
     base = RESULTS / "no-open"
-    seeds = list(range(6))
+    seeds = list(range(8))
     recs = read_run_folders(base / "runs")
     assert {r.key() for r in recs} == {(s, k) for s in ("random", "oracle") for k in seeds}
     for r in recs:
@@ -116,7 +116,7 @@ def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_comm
     assert mine["seeds"] == theirs["seeds"] == seeds
     assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
     # docs/results.md "Pieces 9 and 10": a tie, bounded: the 95 % interval holds 0 and excludes an
-    # oracle win of more than 1 % (on the whole pool the oracle trailed by +17 %)
+    # oracle win of more than 1 % (it reaches -0.4 %; on the whole pool the oracle trailed by +17 %)
     lo, hi = mine["ci95"]
     assert mine["decided"] is False and lo < 0 < hi
     assert lo > -0.01 and hi < 0.03

@@ -120,3 +120,26 @@ def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_comm
     lo, hi = mine["ci95"]
     assert mine["decided"] is False and lo < 0 < hi
     assert lo > -0.01 and hi < 0.03
+
+
+def test_the_val_gradient_oracle_piece_is_read_with_its_pair_and_gives_its_committed_comparison():
+    """Piece 11 (docs/results/oracle-gain/): the val-gradient oracle, seed 0, read beside piece 9's
+    random and oracle of the same seed; its 9 % model is theirs (the same evaluation, row for row)."""
+    recs = read_run_folders(RESULTS / "oracle-gain" / "runs") + \
+        read_run_folders(RESULTS / "no-open" / "runs" / "2026-12-24-piece9")
+    assert {r.key() for r in recs} == {("oracle_gain", 0), ("random", 0), ("oracle", 0)}
+    by = {r.strategy: r for r in recs}
+
+    def at(strategy, budget):
+        return sorted((row["sequence"], row["group"], row["metric"], row["value"]) for row in by[strategy].rows
+                      if row["budget"] == budget and row["sequence"])
+
+    assert at("oracle_gain", 10) == at("random", 10) and at("oracle_gain", 10)
+    cfg = load_config([REPO / "configs" / "benchmark.yaml", RESULTS / "oracle-gain" / "compare.yaml"])
+    an = analysis(tidy_rows(recs), cfg.compare)
+    committed = json.loads((RESULTS / "oracle-gain" / "table.json").read_text())["analysis"]
+    mine, theirs = an["secondary"][0], committed["secondary"][0]
+    assert (mine["a"], mine["b"]) == (theirs["a"], theirs["b"]) == ("oracle_gain", "random")
+    assert mine["seeds"] == theirs["seeds"] == [0]
+    assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
+    assert 0 < mine["d"][0] < 0.02 and mine["decided"] is False  # a tie on this seed (docs/results.md "Piece 11")

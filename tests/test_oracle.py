@@ -150,6 +150,7 @@ def test_the_scoring_job_writes_the_gain_against_the_val_split_and_refuses_a_cat
     columns as the scorer called directly; without the gain, NaN; without a val split, an error
     that says so."""
     import pyarrow as pa
+    import pyarrow.compute as pc
     import torch
 
     from activelo_dist.config import LossParams, load_config
@@ -179,7 +180,7 @@ def test_the_scoring_job_writes_the_gain_against_the_val_split_and_refuses_a_cat
     assert table.column("sequence_id").to_pylist() == ids
     gain = np.asarray(table.column("oracle_gain").to_pylist())
     assert np.all(np.isfinite(gain)) and np.all(np.abs(gain) <= 1 + 1e-12)
-    rows = cat.filter(__import__("pyarrow.compute").compute.is_in(cat.column("sequence_id"), value_set=pa.array(ids)))
+    rows = cat.filter(pc.is_in(cat.column("sequence_id"), value_set=pa.array(ids)))
     direct = OracleScorer(**scorer_kwargs(cfg, str(ckpt), 1, 0), stride=cfg.ais.pair_stride, max_pairs=2,
                           loss=LossParams.of(cfg.train).model_dump(), gain_val=val_sequences(cat))(
         {k: np.asarray(v) for k, v in rows.select(["root", "sequence_id"]).to_pydict().items()})

@@ -130,6 +130,14 @@ def pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> tuple[torch.Tensor, torch
     return dt, torch.arccos(c)
 
 
+def supervised_pose_error(T: torch.Tensor, T_gt: torch.Tensor) -> torch.Tensor:
+    """The supervised pose term: mean over pairs of ``|t - t_gt|`` plus mean of ``|R - R_gt|_F``
+    (``T``, ``T_gt`` ``[B, 4, 4]``; the training loss's ``supervised_weight`` term, and the val error
+    the ``oracle_gain`` gradient descends, ``model/oracle.py``)."""
+    T_gt = T_gt.to(T)
+    return (T[:, :3, 3] - T_gt[:, :3, 3]).norm(dim=-1).mean() + (T[:, :3, :3] - T_gt[:, :3, :3]).flatten(1).norm(dim=-1).mean()
+
+
 def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: torch.Tensor | None = None,
                   src_loss_xyz: torch.Tensor | None = None, src_loss_planarity: torch.Tensor | None = None):
     """Total loss (scalar tensor) and detached statistics (floats) for logging.
@@ -181,9 +189,7 @@ def odometry_loss(out: dict, tgt_xyz: torch.Tensor, params: LossParams, T_gt: to
         T_gt = T_gt.to(out["T"].device)
         if params.supervised_weight > 0:
             T = out["T"]
-            sup = (T[:, :3, 3] - T_gt[:, :3, 3].to(T)).norm(dim=-1).mean() + (
-                T[:, :3, :3] - T_gt[:, :3, :3].to(T)
-            ).flatten(1).norm(dim=-1).mean()
+            sup = supervised_pose_error(T, T_gt)
             total = total + params.supervised_weight * sup.float()
             stats["supervised"] = float(sup.detach())
         dt, dr = pose_error(out["T"].detach(), T_gt)

@@ -65,17 +65,14 @@ def reducible_errors(T_pred: np.ndarray, T_gt: np.ndarray, scans: list[tuple[dic
     return out
 
 
-def supervised_error(out: dict, batch: dict) -> torch.Tensor:
-    """The true pose error of a batch (mean over pairs of ``|t - t_gt| + |R - R_gt|_F``, the
-    training loss's supervised term): what the val gradient of ``oracle_gain`` descends."""
-    T, T_gt = out["T"], batch["T_gt"].to(out["T"])
-    return ((T[:, :3, 3] - T_gt[:, :3, 3]).norm(dim=-1) + (T[:, :3, :3] - T_gt[:, :3, :3]).flatten(1).norm(dim=-1)).mean()
-
-
 def supervised_error_rows(out: dict, batch: dict) -> torch.Tensor:
+    """The true pose error of a batch (``model/loss.supervised_pose_error``, the training loss's
+    supervised term): what the val gradient of ``oracle_gain`` descends."""
+    from activelo_dist.model.loss import supervised_pose_error
+
     if batch.get("T_gt") is None:
         raise ValueError("oracle_gain: a val pair without a finite ground-truth pose")
-    return supervised_error(out, batch)
+    return supervised_pose_error(out["T"], batch["T_gt"])
 
 
 def training_objective(loss) -> Callable[[dict, dict], torch.Tensor]:

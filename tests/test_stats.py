@@ -12,6 +12,7 @@ from activelo_dist.core.stats import (
     min_sign_flip_p,
     power_paired,
     sample_std,
+    seed_components,
     sign_flip_p,
     t_interval,
     tost,
@@ -80,3 +81,24 @@ def test_mde_matches_its_power_and_a_simulation():
     d = rng.normal(e9, sigma, size=(20000, 9))
     tstat = d.mean(1) / (d.std(1, ddof=1) / 3.0)
     assert np.mean(np.abs(tstat) > student_t.ppf(0.975, 8)) == pytest.approx(0.8, abs=0.015)
+
+
+def test_seed_components_by_hand():
+    # a = s + e_a, b = s + e_b with a seed term s shared by both arms
+    a, b = [1.0, 2.0, 3.0, 4.0], [1.5, 1.5, 3.5, 3.5]
+    c = seed_components(a, b)
+    var_a, var_b = 5 / 3, 4 / 3  # sum of squares 5 and 4 around the mean 2.5, ddof 1
+    var_d = 1 / 3  # d = -0.5, 0.5, -0.5, 0.5: sum of squares 1
+    assert math.isclose(c["sd_a"], math.sqrt(var_a)) and math.isclose(c["sd_b"], math.sqrt(var_b))
+    assert math.isclose(c["sd_d"], math.sqrt(var_d))
+    assert math.isclose(c["shared"], 1 - var_d / (var_a + var_b))  # 8/9
+    assert math.isclose(c["r"], 4 / math.sqrt(5 * 4))  # cross products 4
+    assert c["n"] == 4
+    # two arms that differ by a constant share all their spread; independent arms share none
+    assert math.isclose(seed_components(a, [x + 7 for x in a])["shared"], 1.0)
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=4000), rng.normal(size=4000)
+    assert abs(seed_components(x, y)["shared"]) < 0.05
+    assert math.isnan(seed_components([1.0], [2.0])["shared"])
+    with pytest.raises(ValueError, match="paired"):
+        seed_components([1.0, 2.0], [1.0])

@@ -11,7 +11,9 @@ the same training order and augmentations in both arms). On it:
   p < 0.05 at all (``min_sign_flip_p``);
 - ``holm``: Holm's step-down adjustment of a family of p-values;
 - ``tost``: two one-sided t tests for equivalence within ``±margin``;
-- ``mde_paired``: the minimum detectable effect of a two-sided paired t test at a power.
+- ``mde_paired``: the minimum detectable effect of a two-sided paired t test at a power;
+- ``seed_components``: how much of two arms' spread over seeds they share (the seed's training
+  order and start) and how much is theirs (what each arm selected).
 """
 
 from __future__ import annotations
@@ -131,3 +133,24 @@ def mde_paired(sigma: float, n: int, alpha: float = 0.05, power: float = 0.8) ->
     while power_paired(hi, sigma, n, alpha) < power:
         hi *= 2.0
     return float(brentq(lambda e: power_paired(e, sigma, n, alpha) - power, 0.0, hi, xtol=1e-10))
+
+
+def seed_components(a, b) -> dict:
+    """Split two paired arms' spread over seeds into the part they share and the part they do not.
+
+    ``a`` and ``b`` are per-seed values of two arms on the same seeds (e.g. each seed's mean log
+    t_rel). With ``a = s + e_a`` and ``b = s + e_b`` (``s`` the seed's shared training order and
+    start, ``e`` what differs between the arms, e.g. what each selected), ``var(a - b) = var(e_a) +
+    var(e_b)``, so ``shared = 1 - var(a - b) / (var(a) + var(b))`` is the share of the variance the
+    seed explains. Returns ``sd_a``, ``sd_b``, ``sd_d`` (sample, ddof 1), ``r`` (Pearson of a and b),
+    ``shared`` and ``n``; NaN below two seeds or without spread."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"seed_components: paired per-seed vectors of one shape, got {x.shape} and {y.shape}")
+    n = int(x.size)
+    if n < 2:
+        return {"sd_a": math.nan, "sd_b": math.nan, "sd_d": math.nan, "r": math.nan, "shared": math.nan, "n": n}
+    va, vb, vd = float(x.var(ddof=1)), float(y.var(ddof=1)), float((x - y).var(ddof=1))
+    r = float(np.corrcoef(x, y)[0, 1]) if va > 0 and vb > 0 else math.nan
+    shared = 1.0 - vd / (va + vb) if va + vb > 0 else math.nan
+    return {"sd_a": math.sqrt(va), "sd_b": math.sqrt(vb), "sd_d": math.sqrt(vd), "r": r, "shared": shared, "n": n}

@@ -122,24 +122,33 @@ def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_comm
     assert lo > -0.01 and hi < 0.03
 
 
-def test_the_val_gradient_oracle_piece_is_read_with_its_pair_and_gives_its_committed_comparison():
-    """Piece 11 (docs/results/oracle-gain/): the val-gradient oracle, seed 0, read beside piece 9's
-    random and oracle of the same seed; its 9 % model is theirs (the same evaluation, row for row)."""
-    recs = read_run_folders(RESULTS / "oracle-gain" / "runs") + \
-        read_run_folders(RESULTS / "no-open" / "runs" / "2026-12-24-piece9")
-    assert {r.key() for r in recs} == {("oracle_gain", 0), ("random", 0), ("oracle", 0)}
-    by = {r.strategy: r for r in recs}
+def test_the_val_gradient_oracle_pieces_are_read_with_their_pairs_and_give_their_committed_comparison():
+    """Pieces 11 and 12 (docs/results/oracle-gain/): the val-gradient oracle, seeds 0, 1, 2 and 5,
+    read beside pieces 9 and 10's random and oracle (seeds 0-7); each seed's 9 % model is theirs (the
+    same evaluation, row for row: retrained for seeds 0-2, reused for seed 5)."""
+    gain_seeds = [0, 1, 2, 5]
+    recs = read_run_folders(RESULTS / "oracle-gain" / "runs") + read_run_folders(RESULTS / "no-open" / "runs")
+    assert {r.key() for r in recs} == {("oracle_gain", k) for k in gain_seeds} | \
+        {(s, k) for s in ("random", "oracle") for k in range(8)}
+    by = {r.key(): r for r in recs}
 
-    def at(strategy, budget):
-        return sorted((row["sequence"], row["group"], row["metric"], row["value"]) for row in by[strategy].rows
+    def at(strategy, seed, budget):
+        return sorted((row["sequence"], row["group"], row["metric"], row["value"]) for row in by[strategy, seed].rows
                       if row["budget"] == budget and row["sequence"])
 
-    assert at("oracle_gain", 10) == at("random", 10) and at("oracle_gain", 10)
+    for k in gain_seeds:
+        assert {row["budget"] for row in by["oracle_gain", k].rows} == {10, 26, 43, 59}
+        assert at("oracle_gain", k, 10) == at("random", k, 10) and at("oracle_gain", k, 10), k
     cfg = load_config([REPO / "configs" / "benchmark.yaml", RESULTS / "oracle-gain" / "compare.yaml"])
     an = analysis(tidy_rows(recs), cfg.compare)
     committed = json.loads((RESULTS / "oracle-gain" / "table.json").read_text())["analysis"]
     mine, theirs = an["secondary"][0], committed["secondary"][0]
-    assert (mine["a"], mine["b"]) == (theirs["a"], theirs["b"]) == ("oracle_gain", "random")
-    assert mine["seeds"] == theirs["seeds"] == [0]
-    assert math.isclose(mine["d"][0], theirs["d"][0], rel_tol=1e-12)
-    assert 0 < mine["d"][0] < 0.02 and mine["decided"] is False  # a tie on this seed (docs/results.md "Piece 11")
+    assert (mine["a"], mine["b"], mine["budgets"]) == (theirs["a"], theirs["b"], theirs["budgets"]) == \
+        ("oracle_gain", "random", [26, 43, 59])
+    assert mine["seeds"] == theirs["seeds"] == gain_seeds
+    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    # docs/results.md "Pieces 11 and 12": it trails random on every seed (+1.2 to +2.3 %), its
+    # interval excludes 0, and n = 4 < 6 decides nothing by the pre-stated sign-flip test
+    assert all(d > 0 for d in mine["d"]) and mine["decided"] is False
+    lo, hi = mine["ci95"]
+    assert 0 < lo and hi < 0.03

@@ -29,14 +29,21 @@ sys.path.append(str(Path(__file__).resolve().parents[1]))  # benchmarks/
 import harness  # noqa: E402
 
 
-def per_seed_endpoint(tidy: pd.DataFrame, metric: str, exclude: set[str]) -> pd.DataFrame:
-    """Rows (strategy, budget, seed) -> the mean log ``metric`` over the per-sequence rows."""
-    t = tidy[(tidy.metric == metric) & tidy.sequence.notna() & ~tidy.sequence.isin(exclude)]
-    if t.empty:
-        raise SystemExit(f"no per-sequence {metric} rows left (excluded: {sorted(exclude)})")
+def per_seed_endpoint(tidy: pd.DataFrame, metric: str, arms: tuple[str, str], exclude: set[str]) -> pd.DataFrame:
+    """Rows (strategy, budget, seed) -> the mean log ``metric`` over the test sequences both ``arms``
+    have at that seed and budget (as compare's log ratio pairs them, so ``a - b`` is its per-budget d)."""
+    t = tidy[(tidy.metric == metric) & tidy.sequence.notna() & ~tidy.sequence.isin(exclude) & tidy.strategy.isin(arms)]
+    for arm in arms:
+        if arm not in set(t.strategy):
+            raise SystemExit(f"no per-sequence {metric} rows of arm {arm!r}; the table has {sorted(set(tidy.strategy))}")
     if (t.value <= 0).any():
         raise SystemExit(f"per-sequence {metric} must be > 0 for a log ratio; found {t.value.min()}")
-    return t.assign(l=np.log(t.value)).groupby(["strategy", "budget", "seed"]).l.mean().rename("endpoint").reset_index()
+    both = t.groupby(["budget", "seed", "sequence"]).strategy.transform("nunique") == len(set(arms))
+    t = t[both]
+    if t.empty:
+        raise SystemExit(f"no test sequence has {metric} of both {arms} at one seed and budget")
+    return t.assign(l=np.log(t.value)).groupby(["strategy", "budget", "seed"]).agg(
+        endpoint=("l", "mean"), n_sequences=("sequence", "nunique")).reset_index()
 
 
 def main() -> None:
@@ -48,12 +55,9 @@ def main() -> None:
     ap.add_argument("--exclude", nargs="*", default=[], help="Test sequences to leave out.")
     a = ap.parse_args()
     tidy = pd.read_parquet(a.tidy) if a.tidy.suffix == ".parquet" else pd.read_csv(a.tidy)
-    e = per_seed_endpoint(tidy, a.metric, set(a.exclude))
-    for arm in (a.a, a.b):
-        if arm not in set(e.strategy):
-            raise SystemExit(f"{a.tidy}: no arm {arm!r}; it has {sorted(set(e.strategy))}")
+    e = per_seed_endpoint(tidy, a.metric, (a.a, a.b), set(a.exclude))
     wide = e.pivot_table(index=["budget", "seed"], columns="strategy", values="endpoint")
-    figures: dict = {"n_sequences": int(tidy[tidy.sequence.notna() & ~tidy.sequence.isin(a.exclude)].sequence.nunique())}
+    figures: dict = {"n_sequences_max": int(e.n_sequences.max()), "n_sequences_min": int(e.n_sequences.min())}
     print(f"per-seed mean log {a.metric} over the test sequences; d = {a.a} - {a.b}")
     print(f"{'budget':>6} {'n':>3} {'sd ' + a.a:>12} {'sd ' + a.b:>12} {'sd d':>8} {'r':>6} {'seed share':>10}")
     for budget, g in wide.groupby(level="budget"):

@@ -386,12 +386,22 @@ class StrategyConfig(Section):
     # The lr drop (train.lr -> train.lr_after) at global epoch epochs_init, i.e. after the initial
     # training, for every run and the full pool too (false: train.lr_drop_epoch as given).
     lr_drop_after_init: bool = True
+    # k > 0: every training call (each round's, the full pool's) ends with k epochs at
+    # train.lr_after and trains its others at train.lr, in place of the single drop above: each
+    # round moves the model at the high lr and settles it before it is evaluated and scores.
+    lr_settle_epochs: int = Field(0, ge=0)
 
     @model_validator(mode="after")
     def _full_reaches_lr_drop(self) -> StrategyConfig:
-        if self.lr_drop_after_init and "full" in self.names and self.epochs_full <= self.epochs_init:
+        if self.lr_drop_after_init and not self.lr_settle_epochs and "full" in self.names \
+                and self.epochs_full <= self.epochs_init:
             raise ValueError(f"epochs_full ({self.epochs_full}) must exceed epochs_init ({self.epochs_init}) so "
                              "the full-pool run reaches the lr drop after the initial epochs")
+        k = self.lr_settle_epochs
+        if k and k >= min(self.epochs_init, self.epochs_round, self.epochs_full):
+            raise ValueError(f"strategy.lr_settle_epochs ({k}) must be below epochs_init, epochs_round and "
+                             f"epochs_full ({self.epochs_init}, {self.epochs_round}, {self.epochs_full}) so every "
+                             "training call trains at train.lr first")
         return self
     # Reuse a trained checkpoint when another run already trained the very same selection with
     # the same schedule (activelo/srl/pil share round 0). Costs are still counted per run.

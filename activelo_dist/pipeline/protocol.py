@@ -9,6 +9,9 @@ and the per-round evaluation file each run folder keeps.
 - **lr drop.** With ``strategy.lr_drop_after_init`` (default) the drop ``train.lr → lr_after``
   sits at global epoch ``epochs_init``: after the initial training, so every round after the
   first trains at ``lr_after`` and the full-pool run (``epochs_full > epochs_init``) reaches it.
+- **Settling each round.** With ``strategy.lr_settle_epochs`` = k, every training call ends with k
+  epochs at ``lr_after`` and trains the others at ``lr``, so every round's data moves the model at
+  the high lr and every evaluated model has settled (docs/results.md "The lr drop").
 - **Random's draw.** Strategies that do not start from ITSS (``random_init``) draw their ``u``
   sequences, seeded, from the pool sequences of ``itss.domain`` only (the paper's 9 % set is
   "solely the initial training data from KITTI").
@@ -67,8 +70,15 @@ def check_protocol(cfg, n_pool: int) -> None:
                 f"{cfg.strategy.rounds}); change the budgets or the schedule")
 
 
-def lr_drop_epoch(cfg) -> int:
-    """The global epoch of the lr drop this protocol trains with."""
+def lr_drop_epoch(cfg, start_epoch: int = 0, epochs: int | None = None) -> int:
+    """The global epoch of the lr drop for a training call of ``epochs`` epochs from global epoch
+    ``start_epoch``: with ``strategy.lr_settle_epochs`` = k its last k epochs (``epochs`` needed),
+    else ``epochs_init`` (``lr_drop_after_init``) or ``train.lr_drop_epoch``, whatever the call."""
+    k = cfg.strategy.lr_settle_epochs
+    if k:
+        if epochs is None:
+            raise ValueError("strategy.lr_settle_epochs: the drop depends on the call's epochs; pass them")
+        return int(start_epoch) + int(epochs) - k
     return cfg.strategy.epochs_init if cfg.strategy.lr_drop_after_init else cfg.train.lr_drop_epoch
 
 

@@ -72,9 +72,11 @@ class RunSteps:
         if self.state.strategy != strategy or self.state.seed != self.seed:
             raise ConfigError(f"{self.state_path}: belongs to {self.state.strategy}/seed {self.state.seed}")
         # the run's seed moves the training order and augmentations (seed 0 = train.seed itself)
-        # and the lr drop sits where the protocol puts it (protocol.lr_drop_epoch: after the initial epochs)
+        # and the lr drop sits where the protocol puts it (protocol.lr_drop_epoch: after the initial
+        # epochs, or, settling each round, per training call: _round_train_cfg)
+        drop = {} if cfg.strategy.lr_settle_epochs else {"lr_drop_epoch": protocol.lr_drop_epoch(cfg)}
         self.train_cfg = cfg.model_copy(update={"train": cfg.train.model_copy(
-            update={"seed": cfg.train.seed + self.seed, "lr_drop_epoch": protocol.lr_drop_epoch(cfg)})})
+            update={"seed": cfg.train.seed + self.seed, **drop})})
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _save(self) -> None:
@@ -158,6 +160,13 @@ class RunSteps:
     def budget_pct(self) -> float:
         return 100.0 * len(self.state.selected) / self.n_pool
 
+    def _round_train_cfg(self, start_epoch: int, epochs: int):
+        """The training config of one call: with ``strategy.lr_settle_epochs`` its drop is the call's own."""
+        if not self.cfg.strategy.lr_settle_epochs:
+            return self.train_cfg
+        drop = protocol.lr_drop_epoch(self.cfg, start_epoch, epochs)
+        return self.train_cfg.model_copy(update={"train": self.train_cfg.train.model_copy(update={"lr_drop_epoch": drop})})
+
     def _training_key(self, r: int) -> str:
         """Identifies a training result: the selection history and schedule up to round r."""
         return training_key(self.state.history(r), [self.epochs(k) for k in range(r + 1)],
@@ -198,7 +207,8 @@ class RunSteps:
             if self.progress is not None:  # the console reads Ray Train's epoch reports there
                 self.progress.update(train_dir=str(cfg.root_path() / "ray_results" / f"train-{key}"),
                                      epoch_from=st.global_epoch, epoch_to=st.global_epoch + epochs)
-            res = train_model(self.train_cfg, self.catalog_path, ids, epochs, st.checkpoint,
+            res = train_model(self._round_train_cfg(st.global_epoch, epochs), self.catalog_path, ids, epochs,
+                              st.checkpoint,
                               run_name=f"train-{key}", mlflow_run_id=st.mlflow_run_id)
             self.store.put_json("training", key, res.to_json(), self._producer(r))
         wall = time.perf_counter() - t0

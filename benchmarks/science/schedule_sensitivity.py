@@ -83,7 +83,7 @@ def run_job(a: argparse.Namespace, j: dict, initial: list[str]) -> None:
     if out.exists():
         return
     seqs = ",".join([*initial, *j["added"]])
-    common = ["--config", *map(str, a.config), "--set", f"storage.root={a.root / ('store-' + j['schedule'])}",
+    common = ["--config", *map(str, a.config), "--set", f"storage.root={a.root / ('store-' + job_id(j))}",
               "--set", f"data.catalog={a.catalog}", "--set", f"train.seed={j['seed']}"]
     cmd = ["activelo", "train", "--sequences", seqs, "--name", f"sched-{job_id(j)}", *common]
     if j["schedule"] == "finetune":

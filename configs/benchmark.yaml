@@ -14,12 +14,9 @@
 # true pose error: the positive control, not a method (marked in every table).
 # Training uses every frame pair of every selected sequence (35 per pool sequence): with 3 pairs
 # per sequence what the net trained on hardly mattered (docs/results.md). Schedule sized to fit
-# the 2-core machine: 8 epochs first, +2 per round over the whole selected set. The lr stays at
-# 1e-3 throughout (no drop; the paper drops to 1e-4 after its 15 initial epochs): at this scale the
-# round-0 model has seen 1680 pair steps, and dropping the lr there keeps every later round near it.
-# On the val split the drop costs 20-24 % of t_rel (geometric mean) at equal data and epochs, on
-# every added set tried (docs/results.md "The lr drop"; benchmarks/science/schedule_sensitivity.py).
-# 512 points per scan, the default 2-level net with its dense refinement;
+# the 2-core machine: 8 epochs first, +2 per round over the whole selected set; lr 1e-3 -> 1e-4
+# after the initial epochs (global epoch 8, strategy.lr_drop_after_init), which the full pool's
+# 10 epochs reach. 512 points per scan, the default 2-level net with its dense refinement;
 # scoring: 3 frame pairs per pool sequence, 3 AIS augmentations (their passes without the dense
 # refinement: ais.pil_dense, docs/active_loop.md), 2 scoring actors.
 # The run is made in pieces (a few seeds each, one storage root per piece) whose run folders are
@@ -32,7 +29,6 @@ preprocessing:
   n_points: 512
 train:
   max_pairs_per_sequence: 0   # every pair
-  lr_drop_epoch: 1000         # no drop (see the header)
 itss:
   u: 6
 ais:
@@ -49,7 +45,7 @@ strategy:
   epochs_init: 8
   epochs_round: 2
   epochs_full: 10
-  lr_drop_after_init: false   # train.lr_drop_epoch above instead: beyond every run's last epoch
+  lr_drop_after_init: true
 baselines:
   methods: [icp-po2po, icp-po2pl, kiss-icp, vgicp]
 tracking:

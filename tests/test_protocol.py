@@ -43,33 +43,17 @@ def test_an_unreachable_budget_fails_before_any_work():
 
 
 def test_the_full_run_reaches_the_lr_drop():
-    """The paper's schedule (the package defaults): the drop after the initial epochs, which the
-    full-pool run reaches and every active round trains after."""
     from activelo_dist.pipeline.train import lr_for_epoch
 
-    cfg = load_config([])
+    cfg = load_config([BENCHMARK])
     drop = protocol.lr_drop_epoch(cfg)
-    assert cfg.strategy.lr_drop_after_init and drop == cfg.strategy.epochs_init
+    assert drop == cfg.strategy.epochs_init
     full = [lr_for_epoch(e, cfg.train.lr, cfg.train.lr_after, drop) for e in range(cfg.strategy.epochs_full)]
     assert full[0] == cfg.train.lr and full[-1] == cfg.train.lr_after
     # an active run trains its rounds after the drop
     assert lr_for_epoch(cfg.strategy.epochs_init, cfg.train.lr, cfg.train.lr_after, drop) == cfg.train.lr_after
     with pytest.raises(ConfigError, match="epochs_full"):
-        load_config([], ["strategy.names=[activelo, full]", f"strategy.epochs_full={cfg.strategy.epochs_init}"])
-
-
-def test_the_benchmark_never_drops_the_lr():
-    """configs/benchmark.yaml keeps train.lr through every epoch of every run it makes (the drop
-    after 8 epochs on 6 sequences froze the later rounds: docs/results.md "The lr drop")."""
-    from activelo_dist.pipeline.train import lr_for_epoch
-
-    cfg = load_config([BENCHMARK])
-    sc, drop = cfg.strategy, protocol.lr_drop_epoch(cfg)
-    last = max(sc.epochs_init + sc.rounds * sc.epochs_round, sc.epochs_full)
-    assert not sc.lr_drop_after_init and drop == cfg.train.lr_drop_epoch
-    assert {lr_for_epoch(e, cfg.train.lr, cfg.train.lr_after, drop) for e in range(last)} == {cfg.train.lr}
-    # the paper's drop is one override away
-    assert protocol.lr_drop_epoch(load_config([BENCHMARK], ["strategy.lr_drop_after_init=true"])) == sc.epochs_init
+        load_config([BENCHMARK], [f"strategy.epochs_full={cfg.strategy.epochs_init}"])
 
 
 def test_settling_each_round_ends_every_training_call_at_the_low_lr():

@@ -152,3 +152,56 @@ def test_the_val_gradient_oracle_pieces_are_read_with_their_pairs_and_give_their
     assert all(d > 0 for d in mine["d"]) and mine["decided"] is False
     lo, hi = mine["ci95"]
     assert 0 < lo and hi < 0.03
+
+
+def _gm_t_rel(rec, budget: int) -> dict[str, float]:
+    return {row["sequence"]: row["value"] for row in rec.rows
+            if row["budget"] == budget and row["sequence"] and row["metric"] == "t_rel"}
+
+
+def test_the_schedule_piece_is_read_and_gives_what_docs_results_reports():
+    """Piece 13 (docs/results.md "Piece 13"): no lr drop, random and the oracle at seed 0, beside
+    piece 9's seed 0 with the drop; the val six-round table and the one-round runs it rests on."""
+    import numpy as np
+    import pandas as pd
+
+    base = RESULTS / "schedule"
+    nodrop = {r.strategy: r for r in read_run_folders(base / "runs")}
+    drop = {r.strategy: r for r in read_run_folders(RESULTS / "no-open" / "runs" / "2026-12-24-piece9")}
+    assert set(nodrop) == set(drop) == {"random", "oracle"}
+    for r in nodrop.values():  # no round of piece 13 dropped the lr; piece 9's rounds after 0 did
+        st = json.loads((base / "runs" / "2026-12-24-piece13" / r.run / "state.json").read_text())
+        assert {lr for rec in st["rounds"] for lr in rec["lr"]} == {1e-3}
+    gm = {}
+    for label, recs in (("drop", drop), ("nodrop", nodrop)):
+        for arm, rec in recs.items():
+            for b in (10, 26, 43, 59):
+                v = _gm_t_rel(rec, b)
+                assert len(v) == 18, (label, arm, b)
+                gm[label, arm, b] = v
+    assert gm["drop", "random", 10] == gm["nodrop", "random", 10] == gm["nodrop", "oracle", 10]
+
+    def geo(v):
+        return float(np.exp(np.mean(np.log(list(v.values())))))
+
+    assert round(geo(gm["drop", "random", 59]), 3) == 0.486 and round(geo(gm["nodrop", "random", 59]), 3) == 0.551
+    assert round(geo(gm["nodrop", "random", 26]), 3) == 0.518 < round(geo(gm["drop", "random", 26]), 3) == 0.698
+    d = [np.mean([np.log(gm["nodrop", "oracle", b][s] / gm["nodrop", "random", b][s]) for s in gm["nodrop", "random", b]])
+         for b in (26, 43, 59)]
+    assert [round(x, 3) for x in d] == [0.003, -0.034, 0.063]
+
+    val = pd.read_csv(base / "val-six-rounds" / "val_t_rel.csv")
+    e = val.groupby(["budget", "schedule"]).t_rel.apply(lambda x: float(np.mean(np.log(x)))).unstack()
+    assert e.loc[59].idxmin() == "drop" and e.loc[26, "nodrop"] < e.loc[26, "drop"]
+    assert round(e.loc[59, "drop"], 3) == -0.694 and round(e.loc[59, "nodrop"], 3) == -0.455
+    assert (val.groupby(["budget", "schedule"]).size() == 6).all()
+
+    one = {}
+    for f in (base / "one-round").glob("*-s[0-9].json"):
+        j = json.loads(f.read_text())
+        one[j["schedule"], j["set"], j["seed"]] = float(np.mean([np.log(r["t_rel"]) for r in j["rows"]]))
+    sets = ("light", "heavy", "random1", "random2")
+    assert len(one) == 1 + 4 * 5
+    # one round after round 0, the drop costs 20-24 % on every added set
+    assert all(0.20 < 1 - math.exp(one["keep_lr", s, 0] - one["finetune", s, 0]) < 0.25 for s in sets)
+    assert round(max(one["finetune", s, 0] for s in sets) - min(one["finetune", s, 0] for s in sets), 3) == 0.073

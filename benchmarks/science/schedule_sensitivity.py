@@ -141,11 +141,11 @@ def report(root: Path) -> dict:
     print("val t_rel % per sequence, and the endpoint (mean log t_rel over the val sequences)")
     print(t.sort_values(["schedule", "set", "seed"]).round(3).to_string(index=False))
     figures: dict = {"n_runs": len(t), "n_val_sequences": len(seqs)}
-    print(f"\n{'schedule':>10} {'best':>8} {'worst':>8} {'range sets':>11} {'seed |d|':>9} {'range/seed':>10}")
     base = t[t.schedule == "base"]
     if len(base):
         figures["base_log"] = round(float(base.endpoint.iloc[0]), 4)
         print(f"\nthe round-0 model itself (initial set only): {figures['base_log']:+.3f}")
+    print(f"\n{'schedule':>10} {'best':>8} {'worst':>8} {'range sets':>11} {'seed |d|':>9} {'range/seed':>10}")
     for sched, g in t[t.schedule != "base"].groupby("schedule"):
         s0 = g[g.seed == 0]
         rng = float(s0.endpoint.max() - s0.endpoint.min())

@@ -201,7 +201,10 @@ def test_the_schedule_piece_is_read_and_gives_what_docs_results_reports():
         j = json.loads(f.read_text())
         one[j["schedule"], j["set"], j["seed"]] = float(np.mean([np.log(r["t_rel"]) for r in j["rows"]]))
     sets = ("light", "heavy", "random1", "random2")
-    assert len(one) == 1 + 4 * 5
+    assert len(one) == 1 + 4 * 5 + 4
+    # under the benchmark's schedule the heaviest-snow set beats each of six random sets, the lightest none
+    randoms = [one["finetune", f"random{k}", 0] for k in range(1, 7)]
+    assert one["finetune", "heavy", 0] < min(randoms) and one["finetune", "light", 0] > max(randoms)
     # one round after round 0, the drop costs 20-24 % on every added set
     assert all(0.20 < 1 - math.exp(one["keep_lr", s, 0] - one["finetune", s, 0]) < 0.25 for s in sets)
     assert round(max(one["finetune", s, 0] for s in sets) - min(one["finetune", s, 0] for s in sets), 3) == 0.073

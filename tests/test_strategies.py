@@ -56,10 +56,12 @@ def test_full_selects_all_without_scoring():
 
 def test_registry_rejects_unknown():
     oracles = {"oracle", "oracle_reducible", "oracle_rotation", "oracle_gain"}
-    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full"} | oracles
-    # the oracles are the only strategies that read ground truth, and they are marked as controls
+    assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full", "snow_first"} | oracles
+    # the oracles are the only strategies that read ground truth; they and snow_first (metadata) are
+    # the controls, and snow_first is the only one that reads the catalog instead of scores
     assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == oracles
-    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == oracles
+    assert {n for n, c in STRATEGIES.items() if c.diagnostic} == oracles | {"snow_first"}
+    assert {n for n, c in STRATEGIES.items() if c.catalog_columns} == {"snow_first"}
     assert {n for n, c in STRATEGIES.items() if c.needs_val_gradient} == {"oracle_gain"}
     from activelo_dist.config import StrategyConfig
 
@@ -93,3 +95,36 @@ def test_srl_and_pil_are_eq17_weights_and_match_their_columns():
     assert PILOnly(0.0).rank(ids, table, None) == sorted(ids, key=lambda i: -table["pil"][ids.index(i)])
     with pytest.raises(ConfigError):
         ActiveLO(0.0, 0.0)
+
+
+def test_snow_first_ranks_the_heaviest_snow_first_without_scoring():
+    s = get_strategy("snow_first")
+    assert not s.needs_scores and s.diagnostic and s.catalog_columns == ("snow_rate",)
+    ids = ["a", "b", "c", "d"]
+    cols = {"sequence_id": ids, "snow_rate": np.array([0.2, 3.1, 0.0, 3.1])}
+    assert s.select(ids, cols, 3, np.random.default_rng(0)) == ["b", "d", "a"]  # tie by id
+
+
+def test_snow_first_reads_the_catalog_in_the_remaining_order_and_refuses_missing_values(tmp_path):
+    """The driver hands snow_first the catalog's snow_rate of the remaining sequences, in their
+    order; a remaining sequence without a snow rate is refused, naming the file."""
+    import pyarrow as pa
+
+    from activelo_dist.config import load_config
+    from activelo_dist.data.catalog import make_catalog, write_catalog
+    from activelo_dist.pipeline.steps import RunSteps
+
+    def rows(rates):
+        return [{"sequence_id": f"s{i}", "root": str(tmp_path), "domain": "general" if i < 3 else "snowy",
+                 "weather": "clear" if r == 0 else "snow", "snow_rate": r, "n_dynamic": 0, "n_frames": 10,
+                 "n_scans": 10, "length_m": 10.0, "split": "pool", "group": ""} for i, r in enumerate(rates)]
+
+    cat = tmp_path / "catalog.parquet"
+    write_catalog(make_catalog(rows([0.0, 0.0, 0.0, 1.5, 0.3, 2.4])), cat)
+    cfg = load_config([], [f"storage.root={tmp_path / 'store'}", "itss.u=3"])
+    steps = RunSteps(cfg, cat, "snow_first", 0, tmp_path / "run")
+    assert steps._catalog_columns(pa.array(["s5", "s3", "s4"]))["snow_rate"].tolist() == [2.4, 1.5, 0.3]
+    write_catalog(make_catalog(rows([0.0, 0.0, 0.0, 1.5, float("nan"), 2.4])), cat)
+    steps = RunSteps(cfg, cat, "snow_first", 0, tmp_path / "run2")
+    with pytest.raises(ConfigError, match=r"catalog.parquet: strategy 'snow_first': column 'snow_rate' has missing"):
+        steps._catalog_columns(pa.array(["s5", "s3", "s4"]))

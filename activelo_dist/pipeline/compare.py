@@ -30,6 +30,7 @@ LABEL = {"full": "Full (100%)", "random": "Random", "random_init": "Random init 
          "oracle_reducible": "Oracle, reducible error (diagnostic: ground truth)",
          "oracle_rotation": "Oracle, rotation error (diagnostic: ground truth)",
          "oracle_gain": "Oracle, val-gradient gain (diagnostic: ground truth)",
+         "snow_first": "Snow first (diagnostic: the generator's snow rate)",
          "anti": "Anti (diagnostic: lowest scores)"}
 
 
@@ -81,7 +82,7 @@ def render_markdown(t: dict, experiment: str) -> str:
     head = "| Budget | Strategy | " + " | ".join(c.replace("/", " ") for c in cols) + " |"
     lines = [f"## {experiment}: drift per test group (t_rel %, r_rel °/100 m; RPE m/° where sequences are < 100 m)",
              "", "Each cell: mean ± sample standard deviation (ddof 1) over the n seeds of the row; "
-             "bold: the lowest mean of the column at that budget. Rows marked diagnostic use ground truth.",
+             "bold: the lowest mean of the column at that budget. Rows marked diagnostic use ground truth or the generator's metadata.",
              "", head, "|" + "---|" * (len(cols) + 2)]
     for b, per in table.items():
         best = {c: min((v[c][0] for v in per.values() if c in v), default=math.nan) for c in cols}

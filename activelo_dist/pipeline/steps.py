@@ -317,7 +317,7 @@ class RunSteps:
             cols["sequence_id"] = ids
         else:
             ids = remaining
-            cols = {"sequence_id": ids}
+            cols = {"sequence_id": ids, **self._catalog_columns(ids)}
         # columnar ranking: the pool's ids stay an arrow array; only the h chosen become Python
         top, scores_all = self.strategy.select_top(ids, cols, h, self._rng("select", r))
         if "srl" in cols and "pil" in cols and len(ids):  # both AIS terms at work? (per round, state + MLflow)
@@ -334,6 +334,24 @@ class RunSteps:
         st.round_record(r)["wall_s"]["select"] = time.perf_counter() - t0
         self._tracker().log_selection(r + 1, st.selected_json(new))
         self._mark(Step.SELECT.at(r))
+
+    def _catalog_columns(self, ids: pa.Array) -> dict[str, np.ndarray]:
+        """The catalog columns the strategy ranks by (``Strategy.catalog_columns``, required catalog
+        columns), in ``ids``' order; a missing value (NaN: e.g. a drive imported without its weather)
+        is a ConfigError naming the file."""
+        want = self.strategy.catalog_columns
+        if not want:
+            return {}
+        table = Catalog.read(self.catalog_path).pool().table
+        idx = pc.index_in(ids, value_set=table.column("sequence_id").combine_chunks()).to_numpy(zero_copy_only=False)
+        out = {}
+        for c in want:
+            col = table.column(c).to_numpy(zero_copy_only=False).astype(np.float64)[idx]
+            if not np.isfinite(col).all():
+                raise ConfigError(f"{self.catalog_path}: strategy {self.strategy.name!r}: column {c!r} has missing "
+                                  "values for some remaining pool sequences")
+            out[c] = col
+        return out
 
     def summary(self) -> dict:
         st = self.state

@@ -104,6 +104,7 @@ class Strategy(ABC):
     init_only = False  # the initial set and no rounds (the ITSS ablation at 9 %)
     selects_all = False  # the 'full' row: whole pool, no rounds
     diagnostic = False  # a control, never a default: every table marks it
+    catalog_columns: tuple[str, ...] = ()  # catalog columns its scores read (a strategy without AIS scores)
 
     @abstractmethod
     def compute_score(self, scores: dict[str, np.ndarray], rng: np.random.Generator | None) -> np.ndarray:
@@ -235,6 +236,20 @@ class OracleGain(Oracle):
     needs_val_gradient = True
 
 
+class SnowFirst(ScoreColumn):
+    """Positive control from metadata: the catalog's ``snow_rate`` (mm/h), heaviest first. It needs no
+    model and no scoring, and reads what a team with raw drives does not have (the generator's
+    weather), so it is diagnostic only. Chosen on the val split: from a shared round-0 model the ten
+    heaviest-snow pool sequences trained a better model than each of six random draws of ten
+    (docs/results.md "Piece 13")."""
+
+    name = "snow_first"
+    column = "snow_rate"
+    needs_scores = False
+    catalog_columns = ("snow_rate",)
+    diagnostic = True
+
+
 class RandomSelection(Strategy):
     """Seeded uniform choice added to the same ITSS initial set as ActiveLO (the paper's Random rows)."""
 
@@ -276,6 +291,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
     "oracle_reducible": OracleReducible,
     "oracle_rotation": OracleRotation,
     "oracle_gain": OracleGain,
+    "snow_first": SnowFirst,
 }
 
 

@@ -208,3 +208,26 @@ def test_the_schedule_piece_is_read_and_gives_what_docs_results_reports():
     # one round after round 0, the drop costs 20-24 % on every added set
     assert all(0.20 < 1 - math.exp(one["keep_lr", s, 0] - one["finetune", s, 0]) < 0.25 for s in sets)
     assert round(max(one["finetune", s, 0] for s in sets) - min(one["finetune", s, 0] for s in sets), 3) == 0.073
+
+
+def test_the_snow_first_pieces_are_read_with_their_pairs_and_give_their_committed_comparison():
+    """Piece 14 (docs/results/snow-first/): the snow-first control, read beside pieces 9 and 10's
+    random and oracle; each seed's 10 % model is random's (reused: the same evaluation, row for row)."""
+    recs = read_run_folders(RESULTS / "snow-first" / "runs") + read_run_folders(RESULTS / "no-open" / "runs")
+    snow_seeds = sorted(k for s, k in {r.key() for r in recs} if s == "snow_first")
+    assert snow_seeds and snow_seeds == list(range(len(snow_seeds)))
+    by = {r.key(): r for r in recs}
+    for k in snow_seeds:
+        assert {row["budget"] for row in by["snow_first", k].rows} == {10, 26, 43, 59}
+        mine = sorted((r["sequence"], r["metric"], r["value"]) for r in by["snow_first", k].rows if r["budget"] == 10)
+        theirs = sorted((r["sequence"], r["metric"], r["value"]) for r in by["random", k].rows if r["budget"] == 10)
+        assert mine == theirs and mine, k
+    cfg = load_config([REPO / "configs" / "benchmark.yaml", RESULTS / "snow-first" / "compare.yaml"])
+    an = analysis(tidy_rows(recs), cfg.compare)
+    committed = json.loads((RESULTS / "snow-first" / "table.json").read_text())["analysis"]
+    mine, theirs = an["secondary"][0], committed["secondary"][0]
+    assert (mine["a"], mine["b"], mine["budgets"]) == (theirs["a"], theirs["b"], theirs["budgets"]) == \
+        ("snow_first", "random", [26, 43, 59])
+    assert mine["seeds"] == theirs["seeds"] == snow_seeds
+    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    assert mine["decided"] is False  # n < 6

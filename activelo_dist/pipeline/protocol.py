@@ -11,7 +11,7 @@ and the per-round evaluation file each run folder keeps.
   first trains at ``lr_after`` and the full-pool run (``epochs_full > epochs_init``) reaches it.
 - **Settling each round.** With ``strategy.lr_settle_epochs`` = k, every training call ends with k
   epochs at ``lr_after`` and trains the others at ``lr``, so every round's data moves the model at
-  the high lr and every evaluated model has settled (docs/results.md "The lr drop").
+  the high lr and every evaluated model has settled (docs/results.md "Piece 13": measured, not adopted).
 - **Random's draw.** Strategies that do not start from ITSS (``random_init``) draw their ``u``
   sequences, seeded, from the pool sequences of ``itss.domain`` only (the paper's 9 % set is
   "solely the initial training data from KITTI").

@@ -79,42 +79,70 @@ def test_the_piece_on_the_redescending_loss_is_read_and_gives_its_committed_orac
 def test_the_three_oracle_pieces_are_read_and_give_their_committed_comparisons():
     """Pieces 7 and 8 (docs/results/oracles/): random, the oracle and its two other forms (the
     reducible error, the rotation error), read with the pieces' compare overlay."""
-    base = RESULTS / "oracles"
-    recs = read_run_folders(base / "runs")
-    assert {r.key() for r in recs} == {("random", 0), ("random", 1), ("oracle", 0), ("oracle_reducible", 0),
-                                      ("oracle_reducible", 1), ("oracle_rotation", 0)}
+    recs, by = _read("oracles")
+    assert set(by) == {("random", 0), ("random", 1), ("oracle", 0), ("oracle_reducible", 0),
+                       ("oracle_reducible", 1), ("oracle_rotation", 0)}
     for r in recs:
         assert {row["budget"] for row in r.rows} == {9, 23, 38, 52}, r.run
+    for name, seeds in (("oracle", [0]), ("oracle_reducible", [0, 1]), ("oracle_rotation", [0])):
+        mine = _committed_comparison(recs, "oracles", name, budgets=(23, 38, 52))
+        assert mine["seeds"] == seeds
+        assert all(d > 0 for d in mine["d"]), name  # every form trails random on every seed (docs/results.md "Piece 7")
+        assert mine["decided"] is False
+
+
+def _read(*folders: str):
+    """The run records under ``docs/results/<folder>/runs`` of each folder, and the same keyed by
+    (strategy, seed)."""
+    recs = [r for f in folders for r in read_run_folders(RESULTS / f / "runs")]
+    by = {r.key(): r for r in recs}
+    assert len(by) == len(recs), "a (strategy, seed) is committed twice"
+    return recs, by
+
+
+def _rows(rec, budget: int) -> list:
+    return sorted((row["sequence"], row["group"], row["metric"], row["value"]) for row in rec.rows
+                  if row["budget"] == budget and row["sequence"])
+
+
+def _committed_comparison(recs, folder: str, a: str, b: str = "random", budgets=(26, 43, 59)) -> dict:
+    """``a`` − ``b`` as the analysis gives it from ``recs`` (read with the benchmark config and
+    ``docs/results/<folder>/compare.yaml``), checked equal to what ``<folder>/table.json`` reports:
+    the same budgets, seeds and per-seed d."""
+    base = RESULTS / folder
     cfg = load_config([REPO / "configs" / "benchmark.yaml", base / "compare.yaml"])
     an = analysis(tidy_rows(recs), cfg.compare)
     committed = json.loads((base / "table.json").read_text())["analysis"]
-    for name, seeds in (("oracle", [0]), ("oracle_reducible", [0, 1]), ("oracle_rotation", [0])):
-        mine = next(c for c in an["secondary"] if c["a"] == name and c["b"] == "random")
-        theirs = next(c for c in committed["secondary"] if c["a"] == name and c["b"] == "random")
-        assert mine["seeds"] == theirs["seeds"] == seeds
-        assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
-        assert all(d > 0 for d in mine["d"]), name  # every form trails random on every seed (docs/results.md "Piece 7")
-        assert mine["decided"] is False
+
+    def pick(x):
+        return next(c for c in x["secondary"] if c["a"] == a and c["b"] == b)
+
+    mine, theirs = pick(an), pick(committed)
+    assert mine["budgets"] == theirs["budgets"] == list(budgets)
+    assert mine["seeds"] == theirs["seeds"]
+    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    assert mine["decided"] == theirs["decided"]
+    return mine
+
+
+def _reuses_random_round_0(by, arm: str, seeds) -> None:
+    """Each seed of ``arm`` is evaluated at the four budgets, and its 10 % rows are random's of the
+    same seed, row for row (its round 0 was random's, reused or retrained deterministically)."""
+    for k in seeds:
+        assert {row["budget"] for row in by[arm, k].rows} == {10, 26, 43, 59}, (arm, k)
+        assert _rows(by[arm, k], 10) == _rows(by["random", k], 10) and _rows(by[arm, k], 10), (arm, k)
 
 
 def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_committed_comparison():
     """Pieces 9 and 10 (docs/results/no-open/): random and the oracle on the pool without its 8 open
     sequences, seeds 0-7, evaluated at the same rounds (9.8 / 26.2 / 42.6 / 59.0 % of its 61
     sequences), read with the pieces' compare overlay."""
-    base = RESULTS / "no-open"
     seeds = list(range(8))
-    recs = read_run_folders(base / "runs")
-    assert {r.key() for r in recs} == {(s, k) for s in ("random", "oracle") for k in seeds}
-    for r in recs:
-        assert {row["budget"] for row in r.rows} == {10, 26, 43, 59}, r.run
-    cfg = load_config([REPO / "configs" / "benchmark.yaml", base / "compare.yaml"])
-    an = analysis(tidy_rows(recs), cfg.compare)
-    committed = json.loads((base / "table.json").read_text())["analysis"]
-    mine, theirs = an["secondary"][0], committed["secondary"][0]
-    assert (mine["a"], mine["b"], mine["budgets"]) == ("oracle", "random", [26, 43, 59]) == \
-        (theirs["a"], theirs["b"], theirs["budgets"])
-    assert mine["seeds"] == theirs["seeds"] == seeds
-    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    recs, by = _read("no-open")
+    assert set(by) == {(s, k) for s in ("random", "oracle") for k in seeds}
+    _reuses_random_round_0(by, "oracle", seeds)
+    mine = _committed_comparison(recs, "no-open", "oracle")
+    assert mine["seeds"] == seeds
     # docs/results.md "Pieces 9 and 10": a tie, bounded: the 95 % interval holds 0 and excludes an
     # oracle win of more than 1 % (it reaches -0.4 %; on the whole pool the oracle trailed by +17 %)
     lo, hi = mine["ci95"]
@@ -127,26 +155,11 @@ def test_the_val_gradient_oracle_pieces_are_read_with_their_pairs_and_give_their
     read beside pieces 9 and 10's random and oracle (seeds 0-7); each seed's 9 % model is theirs (the
     same evaluation, row for row: retrained for seeds 0-2, reused for seed 5)."""
     gain_seeds = [0, 1, 2, 5]
-    recs = read_run_folders(RESULTS / "oracle-gain" / "runs") + read_run_folders(RESULTS / "no-open" / "runs")
-    assert {r.key() for r in recs} == {("oracle_gain", k) for k in gain_seeds} | \
-        {(s, k) for s in ("random", "oracle") for k in range(8)}
-    by = {r.key(): r for r in recs}
-
-    def at(strategy, seed, budget):
-        return sorted((row["sequence"], row["group"], row["metric"], row["value"]) for row in by[strategy, seed].rows
-                      if row["budget"] == budget and row["sequence"])
-
-    for k in gain_seeds:
-        assert {row["budget"] for row in by["oracle_gain", k].rows} == {10, 26, 43, 59}
-        assert at("oracle_gain", k, 10) == at("random", k, 10) and at("oracle_gain", k, 10), k
-    cfg = load_config([REPO / "configs" / "benchmark.yaml", RESULTS / "oracle-gain" / "compare.yaml"])
-    an = analysis(tidy_rows(recs), cfg.compare)
-    committed = json.loads((RESULTS / "oracle-gain" / "table.json").read_text())["analysis"]
-    mine, theirs = an["secondary"][0], committed["secondary"][0]
-    assert (mine["a"], mine["b"], mine["budgets"]) == (theirs["a"], theirs["b"], theirs["budgets"]) == \
-        ("oracle_gain", "random", [26, 43, 59])
-    assert mine["seeds"] == theirs["seeds"] == gain_seeds
-    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    recs, by = _read("oracle-gain", "no-open")
+    assert set(by) == {("oracle_gain", k) for k in gain_seeds} | {(s, k) for s in ("random", "oracle") for k in range(8)}
+    _reuses_random_round_0(by, "oracle_gain", gain_seeds)
+    mine = _committed_comparison(recs, "oracle-gain", "oracle_gain")
+    assert mine["seeds"] == gain_seeds
     # docs/results.md "Pieces 11 and 12": it trails random on every seed (+1.2 to +2.3 %), its
     # interval excludes 0, and n = 4 < 6 decides nothing by the pre-stated sign-flip test
     assert all(d > 0 for d in mine["d"]) and mine["decided"] is False
@@ -213,21 +226,10 @@ def test_the_schedule_piece_is_read_and_gives_what_docs_results_reports():
 def test_the_snow_first_pieces_are_read_with_their_pairs_and_give_their_committed_comparison():
     """Piece 14 (docs/results/snow-first/): the snow-first control, read beside pieces 9 and 10's
     random and oracle; each seed's 10 % model is random's (reused: the same evaluation, row for row)."""
-    recs = read_run_folders(RESULTS / "snow-first" / "runs") + read_run_folders(RESULTS / "no-open" / "runs")
-    snow_seeds = sorted(k for s, k in {r.key() for r in recs} if s == "snow_first")
+    recs, by = _read("snow-first", "no-open")
+    snow_seeds = sorted(k for s, k in by if s == "snow_first")
     assert snow_seeds and snow_seeds == list(range(len(snow_seeds)))
-    by = {r.key(): r for r in recs}
-    for k in snow_seeds:
-        assert {row["budget"] for row in by["snow_first", k].rows} == {10, 26, 43, 59}
-        mine = sorted((r["sequence"], r["metric"], r["value"]) for r in by["snow_first", k].rows if r["budget"] == 10)
-        theirs = sorted((r["sequence"], r["metric"], r["value"]) for r in by["random", k].rows if r["budget"] == 10)
-        assert mine == theirs and mine, k
-    cfg = load_config([REPO / "configs" / "benchmark.yaml", RESULTS / "snow-first" / "compare.yaml"])
-    an = analysis(tidy_rows(recs), cfg.compare)
-    committed = json.loads((RESULTS / "snow-first" / "table.json").read_text())["analysis"]
-    mine, theirs = an["secondary"][0], committed["secondary"][0]
-    assert (mine["a"], mine["b"], mine["budgets"]) == (theirs["a"], theirs["b"], theirs["budgets"]) == \
-        ("snow_first", "random", [26, 43, 59])
-    assert mine["seeds"] == theirs["seeds"] == snow_seeds
-    assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
+    _reuses_random_round_0(by, "snow_first", snow_seeds)
+    mine = _committed_comparison(recs, "snow-first", "snow_first")
+    assert mine["seeds"] == snow_seeds
     assert mine["decided"] is False  # n < 6

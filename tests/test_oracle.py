@@ -143,6 +143,74 @@ def test_the_gain_predicts_what_a_step_on_a_sequence_does_to_the_val_error(tmp_p
         assert measured < 0 and abs(measured - predicted) < 0.3 * abs(predicted), (measured, predicted)
 
 
+def test_the_log_objective_gain_descends_the_mean_log_error_per_val_sequence(tmp_path, tiny_pool):
+    """``gain_objective="log_sequence"``: the val gradient is the gradient of ``mean_s log E_s`` (E_s: a
+    val sequence's mean true pose error), checked by finite differences with two val sequences; it
+    points elsewhere than the pooled one where the two errors differ; a name it does not know is refused."""
+    import pyarrow as pa
+    import torch
+
+    from activelo_dist.config import LossParams, load_config
+    from activelo_dist.data.catalog import read_catalog
+    from activelo_dist.model.net import build_model, model_params
+    from activelo_dist.model.oracle import OracleScorer, gradient_gain, supervised_error_rows
+    from activelo_dist.model.pairs import forward_batch, sequence_pairs
+    from activelo_dist.pipeline.oracle import val_sequences
+    from activelo_dist.pipeline.scoring import scorer_kwargs
+    from activelo_dist.pipeline.train import make_optimizer, save_checkpoint
+
+    torch.manual_seed(0)
+    cfg = load_config(None, [f"storage.root={tmp_path / 'r'}", "preprocessing.n_points=256"])
+    model = build_model(cfg.model)
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    save_checkpoint(ckpt, model, make_optimizer(model, 1e-3, (0.9, 0.99)), model_params(cfg.model), {}, 1, [])
+    cat = read_catalog(tiny_pool)
+    split = ["val" if s in ("clear001", "snow001") else s_ for s, s_ in zip(
+        cat.column("sequence_id").to_pylist(), cat.column("split").to_pylist(), strict=True)]
+    cat = cat.set_column(cat.schema.get_field_index("split"), "split", pa.array(split))
+    val = val_sequences(cat)
+    assert sorted(s for _, s in val) == ["clear001", "snow001"]
+    kw = dict(**scorer_kwargs(cfg, str(ckpt), 1, 0), max_pairs=2, loss=LossParams.of(cfg.train).model_dump(),
+              gain_val=val, gain_val_pairs=3, gain_pairs=2)
+    with pytest.raises(ValueError, match="gain_objective 'median'"):
+        OracleScorer(**kw, gain_objective="median")
+    log_scorer = OracleScorer(**kw, gain_objective="log_sequence")
+    g_log = log_scorer._val_gradient()
+    g_pooled = OracleScorer(**kw)._val_gradient()
+    net, loader = log_scorer._gain_model, log_scorer._loader
+    per = [sequence_pairs(root, sid, 1, 3) for root, sid in val]
+    params = [p for p in net.parameters() if p.requires_grad]
+    theta = [p.detach().clone() for p in params]
+
+    def errors(step: np.ndarray | None = None) -> list[float]:
+        with torch.no_grad():
+            for p, p0 in zip(params, theta, strict=True):
+                p.copy_(p0)
+            if step is not None:
+                k = 0
+                for p in params:
+                    p += torch.from_numpy(step[k:k + p.numel()].reshape(p.shape)).to(p)
+                    k += p.numel()
+            net.train()
+            out = []
+            for rows in per:
+                b = loader.batch_from_rows(rows)
+                out.append(float(supervised_error_rows(forward_batch(net, b), b).double()))
+            return out
+
+    e0 = errors()
+    assert min(e0) > 0 and max(e0) > 1.2 * min(e0), e0  # the two val sequences' errors differ
+    eta = 1e-3 / float(np.abs(g_log).max())
+    measured = (np.mean(np.log(errors(-eta * g_log))) - np.mean(np.log(e0))) / eta
+    predicted = -float(g_log @ g_log)
+    assert measured < 0 and abs(measured - predicted) < 0.3 * abs(predicted), (measured, predicted)
+    errors()  # the parameters back where they were
+    # not the pooled direction (that one would give a cosine of 1 to rounding, ~1e-12): each sequence
+    # now weighs by 1 / E_s (an untrained net's per-sequence gradients are near parallel, so close to it)
+    assert gradient_gain(g_log, g_pooled)[0] < 1 - 1e-6
+
+
 @pytest.mark.ray
 def test_the_scoring_job_writes_the_gain_against_the_val_split_and_refuses_a_catalog_without_one(
         tmp_path, tiny_pool, ray_local):

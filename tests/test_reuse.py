@@ -40,6 +40,9 @@ def test_keys_change_with_what_determines_the_work():
     assert scores_key(base, 1, 0, CFG, False, ids) != k  # another seed: other AIS augmentations
     assert scores_key(base, 0, 0, CFG, True, ids) != k  # the oracle's table is not AIS's
     assert scores_key(base, 0, 0, CFG, True, ids, gain=True) not in (k, scores_key(base, 0, 0, CFG, True, ids))  # nor the gain oracle's
+    gain = scores_key(base, 0, 0, CFG, True, ids, gain=True)
+    assert scores_key(base, 0, 0, CFG, True, ids, gain="pooled") == gain  # the tables computed before the name
+    assert scores_key(base, 0, 0, CFG, True, ids, gain="log_sequence") not in (gain, k)  # another val objective
 
 
 def test_store_finds_what_it_keeps_and_who_computed_it(tmp_path):

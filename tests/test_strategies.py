@@ -55,14 +55,15 @@ def test_full_selects_all_without_scoring():
 
 
 def test_registry_rejects_unknown():
-    oracles = {"oracle", "oracle_reducible", "oracle_rotation", "oracle_gain"}
+    oracles = {"oracle", "oracle_reducible", "oracle_rotation", "oracle_gain", "oracle_gain_log"}
     assert set(STRATEGIES) == {"activelo", "srl", "pil", "random", "random_init", "full", "snow_first"} | oracles
     # the oracles are the only strategies that read ground truth; they and snow_first (metadata) are
     # the controls, and snow_first is the only one that reads the catalog instead of scores
     assert {n for n, c in STRATEGIES.items() if c.needs_ground_truth} == oracles
     assert {n for n, c in STRATEGIES.items() if c.diagnostic} == oracles | {"snow_first"}
     assert {n for n, c in STRATEGIES.items() if c.catalog_columns} == {"snow_first"}
-    assert {n for n, c in STRATEGIES.items() if c.needs_val_gradient} == {"oracle_gain"}
+    assert {n: c.needs_val_gradient for n, c in STRATEGIES.items() if c.needs_val_gradient} == \
+        {"oracle_gain": "pooled", "oracle_gain_log": "log_sequence"}
     from activelo_dist.config import StrategyConfig
 
     assert "oracle" not in StrategyConfig().names

@@ -19,7 +19,11 @@ Two measures per sequence, means over the scored pairs:
   ``eta`` on the sequence's training loss ``L_c`` changes the val error ``E`` by ``-eta <grad E,
   grad L_c>``; the column is the cosine of the two gradients (> 0: the step lowers the val error),
   so it ranks what a sequence teaches, not how hard it is. ``oracle_gain_dot`` is the inner
-  product itself (both gradients means over pairs).
+  product itself (both gradients means over pairs). The val error ``E`` is either the mean over all
+  val pairs (``gain_objective="pooled"``: the sequences with the largest errors weigh most) or the
+  mean over val sequences of the log of each one's mean error (``"log_sequence"``: the benchmark's
+  endpoint, a mean log ratio per sequence, weighs each sequence by its relative change, so its
+  gradient is ``mean_s grad E_s / E_s``).
 """
 
 from __future__ import annotations
@@ -87,10 +91,12 @@ def training_objective(loss) -> Callable[[dict, dict], torch.Tensor]:
     return objective
 
 
-def mean_gradient(model: torch.nn.Module, loader, rows: list[dict], objective, batch_size: int = 8) -> np.ndarray:
+def mean_gradient(model: torch.nn.Module, loader, rows: list[dict], objective, batch_size: int = 8,
+                  with_value: bool = False):
     """The gradient of ``objective`` averaged over the pair ``rows`` (``PairLoader`` rows), w.r.t. every
-    parameter of ``model``, flattened (float64). The net runs in training mode (its forward then
-    takes the path training takes); it has no batch statistics, so nothing in it changes."""
+    parameter of ``model``, flattened (float64); ``with_value``: ``(gradient, mean objective)``. The
+    net runs in training mode (its forward then takes the path training takes); it has no batch
+    statistics, so nothing in it changes."""
     from activelo_dist.model.pairs import forward_batch
 
     was_training = model.training
@@ -98,12 +104,14 @@ def mean_gradient(model: torch.nn.Module, loader, rows: list[dict], objective, b
     params = [p for p in model.parameters() if p.requires_grad]
     for p in params:
         p.grad = None
-    n = 0
+    n, total = 0, 0.0
     try:
         for k in range(0, len(rows), max(1, int(batch_size))):
             chunk = rows[k:k + max(1, int(batch_size))]
             batch = loader.batch_from_rows(chunk)
-            (objective(forward_batch(model, batch), batch) * len(chunk)).backward()
+            value = objective(forward_batch(model, batch), batch) * len(chunk)
+            value.backward()
+            total += float(value.detach())
             n += len(chunk)
         g = np.concatenate([(p.grad if p.grad is not None else torch.zeros_like(p)).detach().double().reshape(-1).numpy()
                             for p in params])
@@ -111,7 +119,7 @@ def mean_gradient(model: torch.nn.Module, loader, rows: list[dict], objective, b
         for p in params:
             p.grad = None
         model.train(was_training)
-    return g / max(1, n)
+    return (g / max(1, n), total / max(1, n)) if with_value else g / max(1, n)
 
 
 def gradient_gain(g_val: np.ndarray, g_seq: np.ndarray) -> tuple[float, float]:
@@ -129,10 +137,14 @@ class OracleScorer(PairScorer):
     ``gain_val``: ``(root, sequence_id)`` of the val split's sequences; given, each sequence also
     gets ``oracle_gain`` (module docstring): the val error's gradient is taken once per actor over
     ``gain_val_pairs`` evenly spaced pairs of each val sequence, and each scored sequence's
-    training-loss gradient over ``gain_pairs`` evenly spaced pairs of it (0: all)."""
+    training-loss gradient over ``gain_pairs`` evenly spaced pairs of it (0: all). ``gain_objective``:
+    the val error whose gradient that is, ``"pooled"`` or ``"log_sequence"`` (module docstring)."""
+
+    GAIN_OBJECTIVES = ("pooled", "log_sequence")
 
     def __init__(self, checkpoint: str | None, *args, stride: int = 1, max_pairs: int = 0, loss: dict | None = None,
-                 gain_val: list | None = None, gain_val_pairs: int = 48, gain_pairs: int = 48, **kwargs):
+                 gain_val: list | None = None, gain_val_pairs: int = 48, gain_pairs: int = 48,
+                 gain_objective: str = "pooled", **kwargs):
         from activelo_dist.config import LossParams
 
         super().__init__(checkpoint, *args, **kwargs)
@@ -140,6 +152,9 @@ class OracleScorer(PairScorer):
         self.loss = LossParams(**(loss or {}))
         self.gain_val = [(str(r), str(s)) for r, s in (gain_val or [])]
         self.gain_val_pairs, self.gain_pairs = int(gain_val_pairs), int(gain_pairs)
+        if gain_objective not in self.GAIN_OBJECTIVES:
+            raise ValueError(f"oracle_gain: gain_objective {gain_objective!r} is not one of {self.GAIN_OBJECTIVES}")
+        self.gain_objective = gain_objective
         self._gain_model: torch.nn.Module | None = None
         self._g_val: np.ndarray | None = None
         if self.gain_val:
@@ -161,11 +176,22 @@ class OracleScorer(PairScorer):
         if self._g_val is None:
             from activelo_dist.model.pairs import sequence_pairs
 
-            rows = [r for root, sid in self.gain_val
-                    for r in sequence_pairs(root, sid, 1, self.gain_val_pairs, self.point_columns)]
+            per = [sequence_pairs(root, sid, 1, self.gain_val_pairs, self.point_columns) for root, sid in self.gain_val]
+            rows = [r for seq in per for r in seq]
             if not rows or not all(np.isfinite(r["T_gt"]).all() for r in rows):
                 raise ValueError(f"oracle_gain: the val sequences {[s for _, s in self.gain_val]} need ground-truth poses")
-            self._g_val = mean_gradient(self._net(), self._loader, rows, supervised_error_rows)
+            if self.gain_objective == "pooled":
+                self._g_val = mean_gradient(self._net(), self._loader, rows, supervised_error_rows)
+            else:  # d/dθ mean_s log E_s = mean_s (grad E_s) / E_s
+                parts = []
+                for (_, sid), seq in zip(self.gain_val, per, strict=True):
+                    if not seq:
+                        raise ValueError(f"oracle_gain: the val sequence {sid} has no frame pair")
+                    g, e = mean_gradient(self._net(), self._loader, seq, supervised_error_rows, with_value=True)
+                    if not e > 0:
+                        raise ValueError(f"oracle_gain: the val sequence {sid} has zero error, no log objective")
+                    parts.append(g / e)
+                self._g_val = np.mean(parts, axis=0)
         return self._g_val
 
     def gain(self, root: str, sid: str) -> tuple[float, float]:

@@ -24,12 +24,13 @@ from pathlib import Path
 
 logger = logging.getLogger(__name__)
 
-ORDER = ["full", "random", "random_init", "srl", "pil", "activelo", "oracle", "oracle_reducible", "oracle_rotation", "oracle_gain", "anti"]
+ORDER = ["full", "random", "random_init", "srl", "pil", "activelo", "oracle", "oracle_reducible", "oracle_rotation", "oracle_gain", "oracle_gain_log", "snow_first", "anti"]
 LABEL = {"full": "Full (100%)", "random": "Random", "random_init": "Random init (ITSS ablation)", "srl": "SRL",
          "pil": "PIL", "activelo": "ActiveLO", "oracle": "Oracle (diagnostic: ground truth)",
          "oracle_reducible": "Oracle, reducible error (diagnostic: ground truth)",
          "oracle_rotation": "Oracle, rotation error (diagnostic: ground truth)",
          "oracle_gain": "Oracle, val-gradient gain (diagnostic: ground truth)",
+         "oracle_gain_log": "Oracle, val-gradient gain on the log endpoint (diagnostic: ground truth)",
          "snow_first": "Snow first (diagnostic: the generator's snow rate)",
          "anti": "Anti (diagnostic: lowest scores)"}
 

@@ -45,10 +45,11 @@ def _oracle_class():
 
 
 def oracle_scores(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids, round_idx: int,
-                  gain: bool = False) -> pa.Table:
+                  gain: bool | str = False) -> pa.Table:
     """One row per sequence: ``oracle_error`` (mean true translation error, m), ``oracle_r_err_deg``,
     ``oracle_reducible_m`` (mean distance to the loss's minimiser, m; ``model/oracle.py``),
-    ``oracle_gain`` and ``oracle_gain_dot`` (``gain``: against the catalog's val split; else NaN),
+    ``oracle_gain`` and ``oracle_gain_dot`` (``gain``: against the catalog's val split, True or
+    "pooled" for the pooled val error, "log_sequence" for the mean log per val sequence; else NaN),
     n_pairs."""
     if len(sequence_ids) == 0:
         return _empty()
@@ -58,7 +59,7 @@ def oracle_scores(cfg: Config, checkpoint: str, catalog: pa.Table, sequence_ids,
         val = val_sequences(catalog)
         if not val:
             raise DataError("strategy oracle_gain: the catalog has no 'val' split to measure the gain against")
-        extra = {"gain_val": val}
+        extra = {"gain_val": val, "gain_objective": "pooled" if gain is True else str(gain)}
     try:
         from activelo_dist.config import LossParams
 

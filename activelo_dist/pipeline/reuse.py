@@ -56,12 +56,13 @@ def evaluation_key(cfg_dict: dict, catalog_path: Path) -> str:
 
 
 def scores_key(train_key: str, seed: int, r: int, cfg_dict: dict, oracle: bool, remaining: pa.Array,
-               gain: bool = False) -> str:
+               gain: bool | str = False) -> str:
     """A score table: the model, the run seed (AIS augmentations), round, AIS settings and the remaining pool
     (an oracle table, with its reducible error since version 2, also the loss settings it minimised;
-    one with the val-gradient gain, ``gain``, is another table)."""
+    one with the val-gradient gain, ``gain`` (True or "pooled"; "log_sequence" another), is another table)."""
     h = hashlib.sha256()
-    tag = {"v": 2, "train": cfg_dict["train"], **({"gain": 1} if gain else {})} if oracle else False
+    gain_tag = {} if not gain else {"gain": 1} if gain in (True, "pooled") else {"gain": 1, "objective": str(gain)}
+    tag = {"v": 2, "train": cfg_dict["train"], **gain_tag} if oracle else False
     h.update(json.dumps({"k": train_key, "seed": seed, "r": r, "ais": cfg_dict["ais"], "oracle": tag},
                         sort_keys=True).encode())
     ids = remaining.take(pc.sort_indices(remaining)).cast(pa.large_string())  # order-free digest, columnar

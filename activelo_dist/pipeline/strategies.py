@@ -99,7 +99,9 @@ class Strategy(ABC):
     name = "base"
     needs_scores = True  # whether the round runs AIS scoring before selecting
     needs_ground_truth = False  # its scores read the pool's poses (the oracle only; never AIS)
-    needs_val_gradient = False  # its oracle scores carry the val-gradient gain (oracle_gain only)
+    # its oracle scores carry the val-gradient gain (oracle_gain only): False, or the val objective
+    # the gain descends, "pooled" or "log_sequence" (model/oracle.py)
+    needs_val_gradient: bool | str = False
     init_from_itss = True  # S_init from ITSS (else drawn at random from itss.domain)
     init_only = False  # the initial set and no rounds (the ITSS ablation at 9 %)
     selects_all = False  # the 'full' row: whole pool, no rounds
@@ -233,7 +235,16 @@ class OracleGain(Oracle):
 
     name = "oracle_gain"
     column = "oracle_gain"
-    needs_val_gradient = True
+    needs_val_gradient = "pooled"
+
+
+class OracleGainLog(OracleGain):
+    """``oracle_gain`` against the benchmark's own endpoint on val: the mean over val sequences of the
+    log of each one's error, so a sequence the model already does well on counts as much as one it
+    does badly on (the pooled error is ruled by the few worst val sequences). Diagnostic only."""
+
+    name = "oracle_gain_log"
+    needs_val_gradient = "log_sequence"
 
 
 class SnowFirst(ScoreColumn):
@@ -291,6 +302,7 @@ STRATEGIES: dict[str, type[Strategy]] = {
     "oracle_reducible": OracleReducible,
     "oracle_rotation": OracleRotation,
     "oracle_gain": OracleGain,
+    "oracle_gain_log": OracleGainLog,
     "snow_first": SnowFirst,
 }
 

@@ -115,10 +115,9 @@ def _committed_comparison(recs, folder: str, a: str, b: str = "random", budgets=
     committed = json.loads((base / "table.json").read_text())["analysis"]
 
     def pick(x):
-        return next(c for c in x["secondary"] if c["a"] == a and c["b"] == b)
+        return next(c for c in x["secondary"] if c["a"] == a and c["b"] == b and c["budgets"] == list(budgets))
 
     mine, theirs = pick(an), pick(committed)
-    assert mine["budgets"] == theirs["budgets"] == list(budgets)
     assert mine["seeds"] == theirs["seeds"]
     assert all(math.isclose(x, y, rel_tol=1e-12) for x, y in zip(mine["d"], theirs["d"], strict=True))
     assert mine["decided"] == theirs["decided"]
@@ -227,9 +226,16 @@ def test_the_snow_first_pieces_are_read_with_their_pairs_and_give_their_committe
     """Piece 14 (docs/results/snow-first/): the snow-first control, read beside pieces 9 and 10's
     random and oracle; each seed's 10 % model is random's (reused: the same evaluation, row for row)."""
     recs, by = _read("snow-first", "no-open")
-    snow_seeds = sorted(k for s, k in by if s == "snow_first")
-    assert snow_seeds and snow_seeds == list(range(len(snow_seeds)))
+    snow_seeds = list(range(8))
+    assert sorted(k for s, k in by if s == "snow_first") == snow_seeds
     _reuses_random_round_0(by, "snow_first", snow_seeds)
     mine = _committed_comparison(recs, "snow-first", "snow_first")
     assert mine["seeds"] == snow_seeds
-    assert mine["decided"] is False  # n < 6
+    # docs/results.md "Piece 14": ahead of random on 7 of 8 seeds over 26-59 %, the 95 % interval
+    # excludes 0, but the Holm-adjusted sign-flip p (a family of 4) is above 0.05: not decided
+    lo, hi = mine["ci95"]
+    assert sum(d < 0 for d in mine["d"]) == 7 and hi < 0 and mine["p_holm"] > 0.05 and mine["decided"] is False
+    # at 26 % it is ahead on all 8 seeds, which the pre-stated test decides (p 2/256, Holm x4)
+    at26 = _committed_comparison(recs, "snow-first", "snow_first", budgets=(26,))
+    assert all(d < 0 for d in at26["d"]) and at26["decided"] is True
+    assert math.isclose(at26["p"], 2 / 256) and at26["ci95"][1] < 0

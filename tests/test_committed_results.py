@@ -115,7 +115,8 @@ def _committed_comparison(recs, folder: str, a: str, b: str = "random", budgets=
     committed = json.loads((base / "table.json").read_text())["analysis"]
 
     def pick(x):
-        return next(c for c in x["secondary"] if c["a"] == a and c["b"] == b and c["budgets"] == list(budgets))
+        return next(c for c in [x["primary"], *x["secondary"]]
+                    if c["a"] == a and c["b"] == b and c["budgets"] == list(budgets))
 
     mine, theirs = pick(an), pick(committed)
     assert mine["seeds"] == theirs["seeds"]
@@ -239,3 +240,24 @@ def test_the_snow_first_pieces_are_read_with_their_pairs_and_give_their_committe
     at26 = _committed_comparison(recs, "snow-first", "snow_first", budgets=(26,))
     assert all(d < 0 for d in at26["d"]) and at26["decided"] is True
     assert math.isclose(at26["p"], 2 / 256) and at26["ci95"][1] < 0
+
+
+def test_the_activelo_pieces_are_read_with_their_pairs_and_give_their_committed_primary_endpoint():
+    """Piece 15 (docs/results/activelo/): ActiveLO on the pool without its open sequences, read beside
+    random, the oracle (pieces 9 and 10) and snow_first (piece 14) of the same seeds; each seed's 10 %
+    model is random's (reused), and every round past 0 records how far Eq. 17's top-h is from each
+    single term's."""
+    recs, by = _read("activelo", "snow-first", "no-open")
+    seeds = sorted(k for s, k in by if s == "activelo")
+    assert seeds and seeds == list(range(len(seeds)))
+    _reuses_random_round_0(by, "activelo", seeds)
+    mine = _committed_comparison(recs, "activelo", "activelo")
+    assert mine["seeds"] == seeds
+    assert mine["decided"] is (len(seeds) >= 6 and mine["p"] < 0.05)
+    for piece in sorted((RESULTS / "activelo" / "runs").iterdir()):
+        for st_path in piece.glob("activelo-s*/state.json"):
+            st = json.loads(st_path.read_text())
+            terms = [r["ais_terms"] for r in st["rounds"] if r.get("ais_terms")]
+            assert len(terms) == 6, st_path  # rounds 0-5 score and select
+            assert all(0 <= t["ais_top_h_not_in_srl"] <= 5 and 0 <= t["ais_top_h_not_in_pil"] <= 5 for t in terms)
+            assert -1 <= min(t["ais_kendall_tau_srl_pil"] for t in terms) <= 1

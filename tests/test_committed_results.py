@@ -248,20 +248,20 @@ def test_the_activelo_pieces_are_read_with_their_pairs_and_give_their_committed_
     model is random's (reused), and every round past 0 records how far Eq. 17's top-h is from each
     single term's."""
     recs, by = _read("activelo", "snow-first", "no-open")
-    seeds = list(range(8))
+    seeds = list(range(9))
     assert sorted(k for s, k in by if s == "activelo") == seeds
     _reuses_random_round_0(by, "activelo", seeds)
     mine = _committed_comparison(recs, "activelo", "activelo")
     assert mine["seeds"] == seeds
-    # docs/results.md "Piece 15": ahead on 7 of 8 seeds, the interval just reaches 0, p = 16/256:
+    # docs/results.md "Piece 15": ahead on 7 of 9 seeds, the interval just reaches past 0, p = 19/256:
     # not decided
     lo, hi = mine["ci95"]
-    assert sum(d < 0 for d in mine["d"]) == 7 and lo < 0 < hi < 0.001
-    assert math.isclose(mine["p"], 16 / 256) and mine["decided"] is False
-    assert round(100 * (mine["ratio"] - 1), 1) == -1.2
-    # behind the snow-first control, on 6 of 8 seeds
+    assert sum(d < 0 for d in mine["d"]) == 7 and lo < 0 < hi < 0.002
+    assert math.isclose(mine["p"], 19 / 256) and mine["decided"] is False
+    assert round(100 * (mine["ratio"] - 1), 1) == -1.0
+    # behind the snow-first control, on 6 of its 8 seeds
     vs_snow = _committed_comparison(recs, "activelo", "activelo", b="snow_first")
-    assert sum(d > 0 for d in vs_snow["d"]) == 6 and vs_snow["decided"] is False
+    assert vs_snow["seeds"] == list(range(8)) and sum(d > 0 for d in vs_snow["d"]) == 6 and vs_snow["decided"] is False
     for piece in sorted((RESULTS / "activelo" / "runs").iterdir()):
         for st_path in piece.glob("activelo-s*/state.json"):
             st = json.loads(st_path.read_text())

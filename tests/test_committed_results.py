@@ -133,6 +133,17 @@ def _reuses_random_round_0(by, arm: str, seeds) -> None:
         assert _rows(by[arm, k], 10) == _rows(by["random", k], 10) and _rows(by[arm, k], 10), (arm, k)
 
 
+def _arm_piece(arm: str, seeds: list, folder: str, *beside: str):
+    """One arm's piece (``docs/results/<folder>``) read beside the pieces it is paired with: exactly
+    ``seeds`` of ``arm``, each on random's round 0, and its ``arm`` − random over 26-59 % as committed."""
+    recs, by = _read(folder, *beside)
+    assert sorted(k for s, k in by if s == arm) == seeds
+    _reuses_random_round_0(by, arm, seeds)
+    mine = _committed_comparison(recs, folder, arm)
+    assert mine["seeds"] == seeds
+    return recs, by, mine
+
+
 def test_the_pieces_on_the_pool_without_open_scenes_are_read_and_give_their_committed_comparison():
     """Pieces 9 and 10 (docs/results/no-open/): random and the oracle on the pool without its 8 open
     sequences, seeds 0-7, evaluated at the same rounds (9.8 / 26.2 / 42.6 / 59.0 % of its 61
@@ -226,12 +237,7 @@ def test_the_schedule_piece_is_read_and_gives_what_docs_results_reports():
 def test_the_snow_first_pieces_are_read_with_their_pairs_and_give_their_committed_comparison():
     """Piece 14 (docs/results/snow-first/): the snow-first control, read beside pieces 9 and 10's
     random and oracle; each seed's 10 % model is random's (reused: the same evaluation, row for row)."""
-    recs, by = _read("snow-first", "no-open")
-    snow_seeds = list(range(8))
-    assert sorted(k for s, k in by if s == "snow_first") == snow_seeds
-    _reuses_random_round_0(by, "snow_first", snow_seeds)
-    mine = _committed_comparison(recs, "snow-first", "snow_first")
-    assert mine["seeds"] == snow_seeds
+    recs, by, mine = _arm_piece("snow_first", list(range(8)), "snow-first", "no-open")
     # docs/results.md "Piece 14": ahead of random on 7 of 8 seeds over 26-59 %, the 95 % interval
     # excludes 0, but the Holm-adjusted sign-flip p (a family of 4) is above 0.05: not decided
     lo, hi = mine["ci95"]
@@ -247,12 +253,7 @@ def test_the_activelo_pieces_are_read_with_their_pairs_and_give_their_committed_
     random, the oracle (pieces 9 and 10) and snow_first (piece 14) of the same seeds; each seed's 10 %
     model is random's (reused), and every round past 0 records how far Eq. 17's top-h is from each
     single term's."""
-    recs, by = _read("activelo", "snow-first", "no-open")
-    seeds = list(range(9))
-    assert sorted(k for s, k in by if s == "activelo") == seeds
-    _reuses_random_round_0(by, "activelo", seeds)
-    mine = _committed_comparison(recs, "activelo", "activelo")
-    assert mine["seeds"] == seeds
+    recs, by, mine = _arm_piece("activelo", list(range(9)), "activelo", "snow-first", "no-open")
     # docs/results.md "Piece 15": ahead on 7 of 9 seeds, the interval just reaches past 0, p = 19/256:
     # not decided
     lo, hi = mine["ci95"]

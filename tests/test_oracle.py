@@ -63,6 +63,19 @@ def test_the_reducible_error_is_the_distance_to_the_loss_minimum_not_to_the_trut
     assert true_t[0] > 0.19  # while the true error sees the offset too
 
 
+def _set_parameters(params, theta, step=None) -> None:
+    """Put ``params`` back at ``theta`` and, given a flat ``step``, move them by it (under no_grad)."""
+    import torch
+
+    for p, p0 in zip(params, theta, strict=True):
+        p.copy_(p0)
+    if step is not None:
+        k = 0
+        for p in params:
+            p += torch.from_numpy(step[k:k + p.numel()].reshape(p.shape)).to(p)
+            k += p.numel()
+
+
 def test_the_gain_predicts_what_a_step_on_a_sequence_does_to_the_val_error(tmp_path, tiny_pool):
     """``oracle_gain``'s first-order claim, checked by finite differences on a small net and the
     synthetic `tiny` pool (one of its sequences taken as the val split): a step of size eta down a
@@ -124,13 +137,7 @@ def test_the_gain_predicts_what_a_step_on_a_sequence_does_to_the_val_error(tmp_p
 
     def objective(rows_, fn, step: np.ndarray | None = None) -> float:
         with torch.no_grad():
-            for p, p0 in zip(params, theta, strict=True):
-                p.copy_(p0)
-            if step is not None:
-                k = 0
-                for p in params:
-                    p += torch.from_numpy(step[k:k + p.numel()].reshape(p.shape)).to(p)
-                    k += p.numel()
+            _set_parameters(params, theta, step)
             net.train()
             b = loader.batch_from_rows(rows_)
             return float(fn(forward_batch(net, b), b).double())
@@ -185,13 +192,7 @@ def test_the_log_objective_gain_descends_the_mean_log_error_per_val_sequence(tmp
 
     def errors(step: np.ndarray | None = None) -> list[float]:
         with torch.no_grad():
-            for p, p0 in zip(params, theta, strict=True):
-                p.copy_(p0)
-            if step is not None:
-                k = 0
-                for p in params:
-                    p += torch.from_numpy(step[k:k + p.numel()].reshape(p.shape)).to(p)
-                    k += p.numel()
+            _set_parameters(params, theta, step)
             net.train()
             out = []
             for rows in per:
